@@ -1,0 +1,63 @@
+# Project-wide CMake helpers.
+
+# Warnings for project targets only; imported (system) targets stay quiet.
+function(mdf_target_warnings target)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic
+                         -Wno-unused-parameter)
+  if(MDF_WERROR)
+    target_compile_options(${target} PRIVATE -Werror)
+  endif()
+endfunction()
+
+# mdf_add_library(name SOURCES ... [DEPS ...] [PRIVATE_DEPS ...])
+# A project library with the repository root on its include path, so headers
+# are included as "model/engine.h", plus an mdf:: namespaced alias.
+function(mdf_add_library name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS;PRIVATE_DEPS" ${ARGN})
+  add_library(${name} ${ARG_SOURCES})
+  add_library(mdf::${name} ALIAS ${name})
+  target_include_directories(${name} PUBLIC ${PROJECT_SOURCE_DIR}
+                                            ${PROJECT_BINARY_DIR})
+  target_link_libraries(${name} PUBLIC ${ARG_DEPS} PRIVATE ${ARG_PRIVATE_DEPS})
+  mdf_target_warnings(${name})
+endfunction()
+
+# mdf_add_executable(name SOURCES ... [DEPS ...])
+function(mdf_add_executable name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS})
+  mdf_target_warnings(${name})
+endfunction()
+
+# mdf_add_test(name SOURCES ... [DEPS ...] [LABELS unit|parity|integration|slow]
+#              [TIMEOUT seconds])
+# One GoogleTest binary; every TEST in it becomes a ctest test carrying LABELS.
+function(mdf_add_test name)
+  cmake_parse_arguments(ARG "" "TIMEOUT" "SOURCES;DEPS;LABELS" ${ARGN})
+  if(NOT ARG_LABELS)
+    set(ARG_LABELS unit)
+  endif()
+  if(NOT ARG_TIMEOUT)
+    set(ARG_TIMEOUT 120)
+  endif()
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS} GTest::gmock GTest::gtest
+                                        GTest::gtest_main)
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(${name} PRIVATE
+    MDF_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    MDF_BINARY_DIR="${PROJECT_BINARY_DIR}")
+  mdf_target_warnings(${name})
+  gtest_discover_tests(${name}
+    WORKING_DIRECTORY ${PROJECT_BINARY_DIR}
+    PROPERTIES LABELS "${ARG_LABELS}" TIMEOUT ${ARG_TIMEOUT}
+    DISCOVERY_TIMEOUT 60)
+endfunction()
+
+# Adds a folder only once it has a CMakeLists.txt, so layers land one by one.
+macro(mdf_add_optional_subdirectory dir)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
+    add_subdirectory(${dir})
+  endif()
+endmacro()
