@@ -2,6 +2,6 @@
 # mdf_add_test(); labels: unit, parity, integration, slow.
 add_subdirectory(common)
 add_subdirectory(proto)
-foreach(_dir model server client sim_client)
+foreach(_dir model train server client sim_client)
   mdf_add_optional_subdirectory(${_dir})
 endforeach()
