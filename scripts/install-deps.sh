@@ -1,32 +1,41 @@
 #!/usr/bin/env bash
-# Installs every Debian bookworm package that building, testing and running
-# MDF Serve needs. Idempotent: packages already present are skipped by apt, and
-# `apt-get update` runs only when some package is missing.
+# Installs the Debian bookworm packages MDF Serve needs; the one list of them.
+# Idempotent: `apt-get update` and `apt-get install` run only when something
+# is missing.
 #
-# Usage: scripts/install-deps.sh [--with-container]
-#   --with-container  also install podman/buildah/debootstrap/runc (deploy CI).
+# Usage: scripts/install-deps.sh [GROUP...]
+#   Groups: build (toolchain + server/client/model libraries + tests),
+#           sim (Bullet, PCL, HDF5, PNG), train (libtorch + OpenBLAS),
+#           tools (promtool, yamllint, h2load, python3-yaml for deploy checks),
+#           container (podman, buildah, debootstrap, runc).
+#   Default: build sim train tools (everything but container).
 set -euo pipefail
 
-packages=(
-  # Toolchain.
-  build-essential cmake ninja-build pkg-config git ccache clang-format
-  # RPC and core libraries.
+declare -A group
+group[build]="build-essential cmake ninja-build pkg-config git ccache clang-format
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   libabsl-dev libeigen3-dev nlohmann-json3-dev libspdlog-dev prometheus-cpp-dev
-  # Tests and benchmarks.
-  libgtest-dev libgmock-dev libbenchmark-dev
-  # Simulation, point clouds, data.
-  libbullet-dev libbullet-extras-dev liburdfdom-dev libpcl-dev libhdf5-dev
-  libpng-dev
-  # Training (CPU libtorch). libopenblas0-pthread: without it libtorch falls
-  # back to reference BLAS, about 10x slower.
-  libtorch-dev libopenblas0-pthread
-  # Deployment checks.
-  prometheus yamllint nghttp2-client
-)
-if [[ "${1:-}" == "--with-container" ]]; then
-  packages+=(podman buildah debootstrap runc uidmap slirp4netns fuse-overlayfs)
-fi
+  libssl-dev libgtest-dev libgmock-dev libbenchmark-dev curl ca-certificates"
+group[sim]="libbullet-dev libbullet-extras-dev liburdfdom-dev libpcl-dev
+  libhdf5-dev libpng-dev"
+# libopenblas0-pthread: without it libtorch silently falls back to reference
+# BLAS, about 10x slower.
+group[train]="libtorch-dev libopenblas0-pthread"
+group[tools]="prometheus yamllint nghttp2-client python3 python3-yaml"
+group[container]="podman buildah debootstrap runc uidmap slirp4netns
+  fuse-overlayfs"
+
+selected=("$@")
+if ((${#selected[@]} == 0)); then selected=(build sim train tools); fi
+packages=()
+for g in "${selected[@]}"; do
+  if [[ -z "${group[$g]:-}" ]]; then
+    echo "install-deps: unknown group '$g' (build sim train tools container)" >&2
+    exit 2
+  fi
+  # shellcheck disable=SC2206  # Word splitting is the point.
+  packages+=(${group[$g]})
+done
 
 missing=()
 for p in "${packages[@]}"; do
@@ -35,7 +44,7 @@ for p in "${packages[@]}"; do
   fi
 done
 if ((${#missing[@]} == 0)); then
-  echo "install-deps: all ${#packages[@]} packages present"
+  echo "install-deps: all ${#packages[@]} packages present (${selected[*]})"
   exit 0
 fi
 

@@ -1,0 +1,138 @@
+#!/usr/bin/python3
+"""Structural checks for the Kubernetes manifests under deploy/k8s/.
+
+Catches what yamllint cannot: missing required fields, probes pointing at
+ports the container does not expose, Services and PDBs/HPAs whose selectors or
+targets match nothing, kustomization resources that do not exist. Exits 1 with
+one line per problem. Uses only python3-yaml (Debian).
+"""
+import pathlib
+import sys
+
+import yaml
+
+REQUIRED = {
+    "Deployment": ["spec.selector.matchLabels", "spec.template.metadata.labels",
+                   "spec.template.spec.containers"],
+    "Service": ["spec.selector", "spec.ports"],
+    "HorizontalPodAutoscaler": ["spec.scaleTargetRef.name", "spec.minReplicas",
+                                "spec.maxReplicas", "spec.metrics"],
+    "PodDisruptionBudget": ["spec.selector.matchLabels"],
+    "ConfigMap": ["data"],
+    "Job": ["spec.template.spec.containers", "spec.template.spec.restartPolicy"],
+}
+
+
+def get(obj, dotted):
+    for key in dotted.split("."):
+        if not isinstance(obj, dict) or key not in obj:
+            return None
+        obj = obj[key]
+    return obj
+
+
+def pod_specs(doc):
+    if doc["kind"] in ("Deployment", "Job"):
+        yield doc["metadata"]["name"], doc["spec"]["template"]
+
+
+def check_dir(directory, problems):
+    kustomization = directory / "kustomization.yaml"
+    docs = []
+    if kustomization.exists():
+        kust = yaml.safe_load(kustomization.read_text())
+        for res in kust.get("resources", []):
+            path = directory / res
+            if not path.exists():
+                problems.append(f"{kustomization}: resource {res} does not exist")
+                continue
+            docs += [(path, d) for d in yaml.safe_load_all(path.read_text()) if d]
+    else:
+        for path in sorted(directory.glob("*.yaml")):
+            docs += [(path, d) for d in yaml.safe_load_all(path.read_text()) if d]
+
+    for path, doc in docs:
+        for field in ("apiVersion", "kind", "metadata.name"):
+            if get(doc, field) is None:
+                problems.append(f"{path}: missing {field}")
+        for field in REQUIRED.get(doc.get("kind"), []):
+            if get(doc, field) in (None, [], {}):
+                problems.append(f"{path}: {doc['kind']} missing {field}")
+
+    workloads = {}
+    configmaps = {d["metadata"]["name"] for _, d in docs if d["kind"] == "ConfigMap"}
+    for path, doc in docs:
+        for name, template in pod_specs(doc):
+            labels = get(template, "metadata.labels") or {}
+            selector = get(doc, "spec.selector.matchLabels")
+            if selector and any(labels.get(k) != v for k, v in selector.items()):
+                problems.append(f"{path}: selector {selector} does not match pod labels {labels}")
+            workloads[name] = (doc["kind"], labels)
+            spec = template["spec"]
+            volumes = {v["name"]: v for v in spec.get("volumes", [])}
+            for c in spec["containers"]:
+                ports = {p["containerPort"]: p.get("name") for p in c.get("ports", [])}
+                names = {n for n in ports.values() if n}
+                for probe in ("startupProbe", "readinessProbe", "livenessProbe"):
+                    p = c.get(probe)
+                    if not p:
+                        continue
+                    kind = next(k for k in ("grpc", "httpGet", "tcpSocket", "exec") if k in p)
+                    port = p[kind].get("port") if kind != "exec" else None
+                    if port is not None and port not in ports and port not in names:
+                        problems.append(f"{path}: {c['name']} {probe} port {port} is not a container port")
+                for m in c.get("volumeMounts", []):
+                    if m["name"] not in volumes:
+                        problems.append(f"{path}: mount {m['name']} has no volume")
+                if doc["kind"] == "Deployment":
+                    for probe in ("readinessProbe", "livenessProbe"):
+                        if probe not in c:
+                            problems.append(f"{path}: {c['name']} has no {probe}")
+                    if "resources" not in c or "limits" not in c["resources"]:
+                        problems.append(f"{path}: {c['name']} lacks resource requests/limits")
+            for v in volumes.values():
+                cm = get(v, "configMap.name")
+                if cm and cm not in configmaps:
+                    problems.append(f"{path}: volume {v['name']} uses missing ConfigMap {cm}")
+            grace = get(template, "spec.terminationGracePeriodSeconds")
+            if doc["kind"] == "Deployment" and grace is None:
+                problems.append(f"{path}: no terminationGracePeriodSeconds")
+
+    deployments = {n: l for n, (k, l) in workloads.items() if k == "Deployment"}
+    container_ports = set()
+    for _, doc in docs:
+        for _, template in pod_specs(doc):
+            for c in template["spec"]["containers"]:
+                for p in c.get("ports", []):
+                    container_ports.add(p.get("name"))
+                    container_ports.add(p["containerPort"])
+    for path, doc in docs:
+        kind = doc["kind"]
+        if kind in ("Service", "PodDisruptionBudget"):
+            selector = get(doc, "spec.selector") if kind == "Service" else get(doc, "spec.selector.matchLabels")
+            if selector and not any(all(l.get(k) == v for k, v in selector.items())
+                                    for l in deployments.values()):
+                problems.append(f"{path}: {kind} selector {selector} matches no Deployment")
+            if kind == "Service":
+                for p in doc["spec"]["ports"]:
+                    if p.get("targetPort", p["port"]) not in container_ports:
+                        problems.append(f"{path}: targetPort {p.get('targetPort')} is no container port")
+        if kind == "HorizontalPodAutoscaler":
+            target = get(doc, "spec.scaleTargetRef.name")
+            if target not in deployments:
+                problems.append(f"{path}: HPA targets missing Deployment {target}")
+    return len(docs)
+
+
+def main():
+    root = pathlib.Path(__file__).resolve().parent / "k8s"
+    problems = []
+    counts = {d.name: check_dir(d, problems) for d in sorted(root.iterdir()) if d.is_dir()}
+    for p in problems:
+        print(p)
+    print(f"check_manifests: {counts} objects, {len(problems)} problems")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

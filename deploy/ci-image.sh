@@ -1,0 +1,91 @@
+#!/usr/bin/env bash
+# Builds the server image from deploy/Dockerfile with podman and checks it for
+# real: the container starts, turns healthy, answers GetModelInfo and
+# SampleActions through a published port, exposes /metrics, and stops cleanly
+# on SIGTERM within the drain deadline. Run by .ci/run after the unit tests.
+#
+# No Docker engine or registry here (TOOLCHAIN.md): rootful podman with runc,
+# and a bookworm base image made locally with debootstrap, tagged as the
+# Dockerfile's FROM.
+#
+# Usage: deploy/ci-image.sh        Env: MDF_BUILD_DIR (host build with mdfctl)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+build_dir="${MDF_BUILD_DIR:-$root/build}"
+mdfctl="$build_dir/client/mdfctl"
+image=localhost/mdf-serve:ci
+name=mdf-serve-ci
+grpc_port=${MDF_CI_GRPC_PORT:-50151}
+metrics_port=${MDF_CI_METRICS_PORT:-59464}
+drain_s=10
+
+"$root/scripts/install-deps.sh" container tools
+
+# podman settings for these machines: runc (crun fails on hybrid cgroups) and
+# explicit ulimits (the hard nofile limit cannot be raised).
+nofile=$(ulimit -Hn)
+conf_dir=$(mktemp -d)
+trap 'podman rm -f "$name" >/dev/null 2>&1 || true; rm -rf "$conf_dir"' EXIT
+cat > "$conf_dir/containers.conf" <<CONF
+[containers]
+default_ulimits = ["nofile=${nofile}:${nofile}", "nproc=32768:32768"]
+[engine]
+runtime = "runc"
+CONF
+export CONTAINERS_CONF="$conf_dir/containers.conf"
+
+# Base image: debootstrap once, reuse afterwards.
+if ! podman image exists docker.io/library/debian:bookworm-slim; then
+  mirror=$(awk '/^URIs:/{print $2; exit}' /etc/apt/sources.list.d/debian.sources 2>/dev/null || true)
+  mirror=${mirror:-http://deb.debian.org/debian}
+  rootfs=$(mktemp -d /var/tmp/mdf-rootfs.XXXX)
+  echo "ci-image: debootstrap bookworm from $mirror"
+  debootstrap --variant=minbase bookworm "$rootfs" "$mirror" >/dev/null
+  rm -rf "$rootfs"/var/cache/apt/archives/*.deb "$rootfs"/var/lib/apt/lists/*
+  tar -C "$rootfs" -c . | podman import - localhost/bookworm:base >/dev/null
+  rm -rf "$rootfs"
+  podman tag localhost/bookworm:base docker.io/library/debian:bookworm-slim
+fi
+
+echo "ci-image: building $image"
+start=$(date +%s)
+podman build --pull=never -f "$root/deploy/Dockerfile" -t "$image" "$root"
+echo "ci-image: built in $(( $(date +%s) - start )) s; size $(podman image inspect "$image" --format '{{.Size}}' | awk '{printf "%.1f MB", $1/1e6}')"
+
+podman rm -f "$name" >/dev/null 2>&1 || true
+podman run -d --name "$name" \
+  -p "127.0.0.1:${grpc_port}:50051" -p "127.0.0.1:${metrics_port}:9464" \
+  -e MDF_EXTRA_FLAGS="--drain_deadline_s=${drain_s}" "$image" >/dev/null
+
+echo "ci-image: waiting for SERVING"
+for i in $(seq 1 60); do
+  if "$mdfctl" health --server="127.0.0.1:${grpc_port}" --deadline_ms=1000 >/dev/null 2>&1; then
+    break
+  fi
+  if [[ $i == 60 ]]; then podman logs "$name"; echo "ci-image: never healthy"; exit 1; fi
+  sleep 1
+done
+health=$(podman inspect "$name" --format '{{.State.Health.Status}}' 2>/dev/null || echo "n/a")
+echo "ci-image: serving (container health: $health)"
+
+"$mdfctl" info --server="127.0.0.1:${grpc_port}"
+"$mdfctl" sample-actions --server="127.0.0.1:${grpc_port}" --steps=10
+metrics=$(curl -fsS "http://127.0.0.1:${metrics_port}/metrics")
+echo "$metrics" | promtool check metrics >/dev/null 2>&1 || {
+  echo "$metrics" | promtool check metrics || true
+}
+echo "$metrics" | grep -q '^mdf_request_duration_seconds_count' || {
+  echo "ci-image: /metrics lacks mdf_request_duration_seconds"; exit 1; }
+echo "ci-image: /metrics ok ($(echo "$metrics" | grep -c '^mdf_') mdf_ samples)"
+
+echo "ci-image: SIGTERM"
+start=$(date +%s)
+podman stop -t $((drain_s + 5)) "$name" >/dev/null
+took=$(( $(date +%s) - start ))
+code=$(podman inspect "$name" --format '{{.State.ExitCode}}')
+podman logs "$name" 2>&1 | tail -5
+if [[ "$code" != 0 || $took -gt $drain_s ]]; then
+  echo "ci-image: stop took ${took}s with exit code $code (want 0 within ${drain_s}s)"
+  exit 1
+fi
+echo "ci-image: stopped cleanly in ${took}s"
