@@ -1,0 +1,39 @@
+# mdf_model: the Eigen inference engine and the model file. No gRPC, no proto,
+# no torch (DESIGN.md §3).
+find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+
+# Vectorization level of the engine's Eigen kernels. x86-64-v3 = AVX2 + FMA
+# (Haswell / Zen 1 and later); set empty for a baseline SSE2 build. Only
+# model/*.cc get it, and no Eigen type crosses a public header, so mixing
+# with other flags elsewhere is ODR-safe.
+set(MDF_MODEL_ARCH "x86-64-v3" CACHE STRING
+    "-march= level for the Eigen engine (empty: compiler default)")
+
+mdf_add_library(mdf_model
+  SOURCES
+    config.cc
+    safetensors.cc
+    model_file.cc
+    normal_rng.cc
+    schedule.cc
+    random_init.cc
+    model.cc
+    sampling_job.cc
+    anomaly_job.cc
+    run_job.cc
+  DEPS
+    mdf_common absl::status absl::statusor absl::strings
+    nlohmann_json::nlohmann_json
+  PRIVATE_DEPS
+    Eigen3::Eigen OpenSSL::Crypto)
+if(MDF_MODEL_ARCH AND CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+  target_compile_options(mdf_model PRIVATE -march=${MDF_MODEL_ARCH})
+endif()
+
+mdf_add_executable(mdf_model_tool
+  SOURCES mdf_model_tool.cc
+  DEPS mdf_model mdf_common absl::flags absl::flags_parse)
+
+if(MDF_BUILD_TRAINING AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/train/CMakeLists.txt)
+  add_subdirectory(train)
+endif()

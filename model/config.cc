@@ -1,0 +1,330 @@
+#include "model/config.h"
+
+#include <cmath>
+#include <set>
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "common/status_macros.h"
+
+namespace mdf {
+namespace {
+
+using nlohmann::json;
+
+absl::Status Invalid(const std::string& field, const std::string& what) {
+  return absl::InvalidArgumentError(absl::StrCat(field, " ", what));
+}
+
+absl::Status CheckPositive(const std::string& field, double v) {
+  if (!(v > 0)) return Invalid(field, absl::StrCat("must be > 0, got ", v));
+  return absl::OkStatus();
+}
+
+// Typed getters that name the missing/ill-typed key.
+template <typename T>
+absl::Status Get(const json& j, const std::string& path, const char* key,
+                 T* out) {
+  if (!j.is_object() || !j.contains(key)) {
+    return Invalid(absl::StrCat(path, key), "is missing");
+  }
+  try {
+    *out = j.at(key).get<T>();
+  } catch (const json::exception& e) {
+    return Invalid(absl::StrCat(path, key),
+                   absl::StrCat("has the wrong type (", e.what(), ")"));
+  }
+  return absl::OkStatus();
+}
+
+template <typename T>
+absl::Status GetOptional(const json& j, const std::string& path,
+                         const char* key, T* out) {
+  if (!j.contains(key)) return absl::OkStatus();
+  return Get(j, path, key, out);
+}
+
+}  // namespace
+
+std::string_view ModalityKindName(ModalityKind kind) {
+  return kind == ModalityKind::kVector ? "vector" : "point_cloud";
+}
+
+int ModelConfig::feature_dim() const {
+  int d = 0;
+  for (const ModalityConfig& m : modalities) d += m.feature_dim;
+  return d;
+}
+
+absl::StatusOr<int> ModelConfig::ModalityIndex(std::string_view name) const {
+  for (int i = 0; i < num_modalities(); ++i) {
+    if (modalities[i].name == name) return i;
+  }
+  return absl::NotFoundError(
+      absl::StrCat("unknown modality '", std::string(name), "'"));
+}
+
+int ModelConfig::feature_offset(int m) const {
+  int off = 0;
+  for (int i = 0; i < m; ++i) off += modalities[i].feature_dim;
+  return off;
+}
+
+absl::Status ModelConfig::Validate() const {
+  const TransformerConfig& t = transformer;
+  MDF_RETURN_IF_ERROR(CheckPositive("transformer.d_model", t.d_model));
+  MDF_RETURN_IF_ERROR(CheckPositive("transformer.num_layers", t.num_layers));
+  MDF_RETURN_IF_ERROR(CheckPositive("transformer.num_heads", t.num_heads));
+  if (t.d_model % t.num_heads != 0) {
+    return Invalid(
+        "transformer.num_heads",
+        absl::StrCat("must divide d_model ", t.d_model, ", got ", t.num_heads));
+  }
+  MDF_RETURN_IF_ERROR(CheckPositive("transformer.d_ff", t.d_ff));
+  MDF_RETURN_IF_ERROR(CheckPositive("transformer.t_max", t.t_max));
+  MDF_RETURN_IF_ERROR(
+      CheckPositive("transformer.noise_embed_dim", t.noise_embed_dim));
+  if (t.noise_embed_dim % 2 != 0) {
+    return Invalid("transformer.noise_embed_dim",
+                   absl::StrCat("must be even, got ", t.noise_embed_dim));
+  }
+  if (t.d_model % 2 != 0) {
+    return Invalid("transformer.d_model",
+                   absl::StrCat("must be even (sinusoidal position "
+                                "embedding), got ",
+                                t.d_model));
+  }
+  MDF_RETURN_IF_ERROR(
+      CheckPositive("transformer.noise_hidden_dim", t.noise_hidden_dim));
+  MDF_RETURN_IF_ERROR(
+      CheckPositive("pcd.decoder_hidden_dim", pcd.decoder_hidden_dim));
+  MDF_RETURN_IF_ERROR(
+      CheckPositive("pcd.decoder_time_dim", pcd.decoder_time_dim));
+  if (pcd.decoder_time_dim % 2 != 0) {
+    return Invalid("pcd.decoder_time_dim",
+                   absl::StrCat("must be even, got ", pcd.decoder_time_dim));
+  }
+  if (schedule.type != "squaredcos_cap_v2") {
+    return Invalid("schedule.type",
+                   absl::StrCat("must be \"squaredcos_cap_v2\", got \"",
+                                schedule.type, "\""));
+  }
+  if (schedule.num_train_steps < 2) {
+    return Invalid(
+        "schedule.num_train_steps",
+        absl::StrCat("must be >= 2, got ", schedule.num_train_steps));
+  }
+  if (!(schedule.max_beta > 0 && schedule.max_beta < 1)) {
+    return Invalid("schedule.max_beta",
+                   absl::StrCat("must be in (0, 1), got ", schedule.max_beta));
+  }
+  if (modalities.empty()) return Invalid("modalities", "must not be empty");
+  std::set<std::string> names;
+  for (size_t i = 0; i < modalities.size(); ++i) {
+    const ModalityConfig& m = modalities[i];
+    const std::string f = absl::StrCat("modalities[", i, "]");
+    if (m.name.empty()) return Invalid(f + ".name", "must not be empty");
+    if (!names.insert(m.name).second) {
+      return Invalid(f + ".name", absl::StrCat("duplicates '", m.name, "'"));
+    }
+    MDF_RETURN_IF_ERROR(CheckPositive(f + ".feature_dim", m.feature_dim));
+    if (m.kind == ModalityKind::kVector) {
+      if (m.raw_dim != m.feature_dim) {
+        return Invalid(f + ".raw_dim",
+                       absl::StrCat("must equal feature_dim ", m.feature_dim,
+                                    " for a vector modality, got ", m.raw_dim));
+      }
+      if (m.num_points != 0) {
+        return Invalid(f + ".num_points",
+                       absl::StrCat("must be 0 for a vector modality, got ",
+                                    m.num_points));
+      }
+    } else {
+      if (m.raw_dim != 3) {
+        return Invalid(
+            f + ".raw_dim",
+            absl::StrCat("must be 3 (xyz) for a point cloud, got ", m.raw_dim));
+      }
+      MDF_RETURN_IF_ERROR(CheckPositive(f + ".num_points", m.num_points));
+      MDF_RETURN_IF_ERROR(CheckPositive(f + ".cloud_scale", m.cloud_scale));
+      for (int k = 0; k < 3; ++k) {
+        if (!std::isfinite(m.cloud_center[k])) {
+          return Invalid(absl::StrCat(f, ".cloud_center[", k, "]"),
+                         "must be finite");
+        }
+      }
+    }
+    if (static_cast<int>(m.mean.size()) != m.feature_dim) {
+      return Invalid(f + ".mean",
+                     absl::StrCat("must have feature_dim ", m.feature_dim,
+                                  " entries, got ", m.mean.size()));
+    }
+    if (static_cast<int>(m.std.size()) != m.feature_dim) {
+      return Invalid(f + ".std",
+                     absl::StrCat("must have feature_dim ", m.feature_dim,
+                                  " entries, got ", m.std.size()));
+    }
+    for (int k = 0; k < m.feature_dim; ++k) {
+      if (!std::isfinite(m.mean[k])) {
+        return Invalid(absl::StrCat(f, ".mean[", k, "]"), "must be finite");
+      }
+      if (!(m.std[k] > 0) || !std::isfinite(m.std[k])) {
+        return Invalid(absl::StrCat(f, ".std[", k, "]"),
+                       absl::StrCat("must be finite and > 0, got ", m.std[k]));
+      }
+    }
+    if (m.anomaly_nominal.has_value()) {
+      if (!std::isfinite(m.anomaly_nominal->mean)) {
+        return Invalid(f + ".anomaly_nominal.mean", "must be finite");
+      }
+      MDF_RETURN_IF_ERROR(
+          CheckPositive(f + ".anomaly_nominal.std", m.anomaly_nominal->std));
+    }
+  }
+  if (anomaly.levels.empty()) {
+    return Invalid("anomaly.levels", "must not be empty");
+  }
+  for (size_t i = 0; i < anomaly.levels.size(); ++i) {
+    const int l = anomaly.levels[i];
+    if (l < 1 || l >= schedule.num_train_steps) {
+      return Invalid(absl::StrCat("anomaly.levels[", i, "]"),
+                     absl::StrCat("must be in [1, ", schedule.num_train_steps,
+                                  "), got ", l));
+    }
+  }
+  if (anomaly.draws < 1) {
+    return Invalid("anomaly.draws",
+                   absl::StrCat("must be >= 1, got ", anomaly.draws));
+  }
+  if (default_sampling_steps < 1 ||
+      default_sampling_steps > schedule.num_train_steps) {
+    return Invalid("default_sampling_steps",
+                   absl::StrCat("must be in [1, ", schedule.num_train_steps,
+                                "], got ", default_sampling_steps));
+  }
+  MDF_RETURN_IF_ERROR(CheckPositive("control_rate_hz", control_rate_hz));
+  if (!env.is_object()) return Invalid("env", "must be a JSON object");
+  if (!provenance.is_object()) {
+    return Invalid("provenance", "must be a JSON object");
+  }
+  return absl::OkStatus();
+}
+
+nlohmann::json ModelConfig::ToJson() const {
+  json j;
+  j["transformer"] = {{"d_model", transformer.d_model},
+                      {"num_layers", transformer.num_layers},
+                      {"num_heads", transformer.num_heads},
+                      {"d_ff", transformer.d_ff},
+                      {"t_max", transformer.t_max},
+                      {"noise_embed_dim", transformer.noise_embed_dim},
+                      {"noise_hidden_dim", transformer.noise_hidden_dim}};
+  j["pcd"] = {{"decoder_hidden_dim", pcd.decoder_hidden_dim},
+              {"decoder_time_dim", pcd.decoder_time_dim}};
+  j["schedule"] = {{"type", schedule.type},
+                   {"num_train_steps", schedule.num_train_steps},
+                   {"max_beta", schedule.max_beta}};
+  json mods = json::array();
+  for (const ModalityConfig& m : modalities) {
+    json jm = {{"name", m.name},
+               {"kind", std::string(ModalityKindName(m.kind))},
+               {"raw_dim", m.raw_dim},
+               {"feature_dim", m.feature_dim},
+               {"num_points", m.num_points},
+               {"mean", m.mean},
+               {"std", m.std},
+               {"cloud_center", m.cloud_center},
+               {"cloud_scale", m.cloud_scale}};
+    if (m.anomaly_nominal.has_value()) {
+      jm["anomaly_nominal"] = {{"mean", m.anomaly_nominal->mean},
+                               {"std", m.anomaly_nominal->std}};
+    }
+    mods.push_back(std::move(jm));
+  }
+  j["modalities"] = std::move(mods);
+  j["anomaly"] = {{"levels", anomaly.levels}, {"draws", anomaly.draws}};
+  j["default_sampling_steps"] = default_sampling_steps;
+  j["control_rate_hz"] = control_rate_hz;
+  j["env"] = env;
+  j["provenance"] = provenance;
+  return j;
+}
+
+absl::StatusOr<ModelConfig> ModelConfig::FromJson(const nlohmann::json& j) {
+  if (!j.is_object()) {
+    return absl::InvalidArgumentError("config must be a JSON object");
+  }
+  ModelConfig c;
+  if (!j.contains("transformer")) return Invalid("transformer", "is missing");
+  const json& t = j["transformer"];
+  const std::string tp = "transformer.";
+  MDF_RETURN_IF_ERROR(Get(t, tp, "d_model", &c.transformer.d_model));
+  MDF_RETURN_IF_ERROR(Get(t, tp, "num_layers", &c.transformer.num_layers));
+  MDF_RETURN_IF_ERROR(Get(t, tp, "num_heads", &c.transformer.num_heads));
+  MDF_RETURN_IF_ERROR(Get(t, tp, "d_ff", &c.transformer.d_ff));
+  MDF_RETURN_IF_ERROR(Get(t, tp, "t_max", &c.transformer.t_max));
+  MDF_RETURN_IF_ERROR(
+      Get(t, tp, "noise_embed_dim", &c.transformer.noise_embed_dim));
+  MDF_RETURN_IF_ERROR(
+      Get(t, tp, "noise_hidden_dim", &c.transformer.noise_hidden_dim));
+  if (!j.contains("pcd")) return Invalid("pcd", "is missing");
+  MDF_RETURN_IF_ERROR(
+      Get(j["pcd"], "pcd.", "decoder_hidden_dim", &c.pcd.decoder_hidden_dim));
+  MDF_RETURN_IF_ERROR(
+      Get(j["pcd"], "pcd.", "decoder_time_dim", &c.pcd.decoder_time_dim));
+  if (!j.contains("schedule")) return Invalid("schedule", "is missing");
+  const json& s = j["schedule"];
+  MDF_RETURN_IF_ERROR(Get(s, "schedule.", "type", &c.schedule.type));
+  MDF_RETURN_IF_ERROR(
+      Get(s, "schedule.", "num_train_steps", &c.schedule.num_train_steps));
+  MDF_RETURN_IF_ERROR(Get(s, "schedule.", "max_beta", &c.schedule.max_beta));
+  if (!j.contains("modalities") || !j["modalities"].is_array()) {
+    return Invalid("modalities", "is missing or not an array");
+  }
+  const json& mods = j["modalities"];
+  for (size_t i = 0; i < mods.size(); ++i) {
+    const json& jm = mods[i];
+    const std::string p = absl::StrCat("modalities[", i, "].");
+    ModalityConfig m;
+    std::string kind;
+    MDF_RETURN_IF_ERROR(Get(jm, p, "name", &m.name));
+    MDF_RETURN_IF_ERROR(Get(jm, p, "kind", &kind));
+    if (kind == "vector") {
+      m.kind = ModalityKind::kVector;
+    } else if (kind == "point_cloud") {
+      m.kind = ModalityKind::kPointCloud;
+    } else {
+      return Invalid(p + "kind", absl::StrCat("must be \"vector\" or "
+                                              "\"point_cloud\", got \"",
+                                              kind, "\""));
+    }
+    MDF_RETURN_IF_ERROR(Get(jm, p, "raw_dim", &m.raw_dim));
+    MDF_RETURN_IF_ERROR(Get(jm, p, "feature_dim", &m.feature_dim));
+    MDF_RETURN_IF_ERROR(Get(jm, p, "num_points", &m.num_points));
+    MDF_RETURN_IF_ERROR(Get(jm, p, "mean", &m.mean));
+    MDF_RETURN_IF_ERROR(Get(jm, p, "std", &m.std));
+    MDF_RETURN_IF_ERROR(GetOptional(jm, p, "cloud_center", &m.cloud_center));
+    MDF_RETURN_IF_ERROR(GetOptional(jm, p, "cloud_scale", &m.cloud_scale));
+    if (jm.contains("anomaly_nominal")) {
+      NominalScore n;
+      const std::string np = p + "anomaly_nominal.";
+      MDF_RETURN_IF_ERROR(Get(jm["anomaly_nominal"], np, "mean", &n.mean));
+      MDF_RETURN_IF_ERROR(Get(jm["anomaly_nominal"], np, "std", &n.std));
+      m.anomaly_nominal = n;
+    }
+    c.modalities.push_back(std::move(m));
+  }
+  if (!j.contains("anomaly")) return Invalid("anomaly", "is missing");
+  MDF_RETURN_IF_ERROR(
+      Get(j["anomaly"], "anomaly.", "levels", &c.anomaly.levels));
+  MDF_RETURN_IF_ERROR(Get(j["anomaly"], "anomaly.", "draws", &c.anomaly.draws));
+  MDF_RETURN_IF_ERROR(
+      Get(j, "", "default_sampling_steps", &c.default_sampling_steps));
+  MDF_RETURN_IF_ERROR(Get(j, "", "control_rate_hz", &c.control_rate_hz));
+  if (j.contains("env")) c.env = j["env"];
+  if (j.contains("provenance")) c.provenance = j["provenance"];
+  MDF_RETURN_IF_ERROR(c.Validate());
+  return c;
+}
+
+}  // namespace mdf

@@ -1,0 +1,744 @@
+// Eigen forward passes of the MDF transformer and the point-cloud
+// autoencoders, line by line against model/ARCHITECTURE.md.
+//
+// Shapes: N = Σ_b T_b packed tokens, d = d_model, D = feature dim, M =
+// modalities, E = noise hidden dim. All activations are row-major [N, C]
+// views of ForwardWorkspace buffers; weights are row-major [out, in] maps
+// of the loaded tensors, so `x · Wᵀ` is one GEMM over all tokens.
+#include "model/model.h"
+
+#include <Eigen/Core>
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#endif
+#include <algorithm>
+#include <cmath>
+#include <deque>
+#include <numbers>
+#include <optional>
+#include <unsupported/Eigen/SpecialFunctions>
+
+#include "absl/strings/str_cat.h"
+#include "common/status_macros.h"
+#include "model/normal_rng.h"
+
+namespace mdf {
+namespace {
+
+using RowMat =
+    Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using MatMap = Eigen::Map<RowMat>;
+using ConstMatMap = Eigen::Map<const RowMat>;
+using ConstRowVec = Eigen::Map<const Eigen::RowVectorXf>;
+using Strided = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
+
+struct Linear {
+  // [in, out]: the torch [out, in] weight, transposed.
+  const float* wt = nullptr;
+  const float* b = nullptr;  // [out]
+  // The same weight packed for Gemm (column panels, see there).
+  const float* wp = nullptr;
+  int out = 0, in = 0;
+  ConstMatMap Wt() const { return ConstMatMap(wt, in, out); }
+  ConstRowVec B() const { return ConstRowVec(b, out); }
+};
+
+struct Norm {
+  const float* w = nullptr;  // [dim]
+  const float* b = nullptr;
+  int dim = 0;
+};
+
+struct Block {
+  Norm ln1;
+  Linear qkv, proj;
+  Norm ln2;
+  Linear fc1, fc2;
+};
+
+struct CloudAE {
+  Linear fc1, fc2, fc3, head;
+  Norm ln1, ln2, ln3;
+  Linear dec1, dec2, dec3, dec4;
+};
+
+constexpr float kLnEps = 1e-5f;
+
+// ---------------------------------------------------------------------------
+// GEMM: Y[n, out] (+)= X[n, in] · Wt[in, out] for every linear layer.
+//
+// Our own register-blocked kernel instead of Eigen's product because
+//  * Eigen repacks the weight matrix on every call (half the time at batch
+//    1) and heap-allocates packing buffers for large products; weights here
+//    are packed once at load and the kernel allocates nothing;
+//  * each output row is computed by the same instruction sequence whatever
+//    the batch, so a window's ε̂ is bit-identical alone or in any batch.
+// Weights are packed in column panels of kPanel outputs ([in, kPanel]
+// contiguous), then 8-wide panels, then a scalar tail read from wt. Rows go
+// in blocks of kRowBlock; per input index i the kernel broadcasts x[r, i]
+// and FMAs it into kRowBlock × kPanel accumulators (no horizontal sums).
+// Measured on the reference config (BENCHMARKS.md): ~78 GFLOP/s at batch 1,
+// ~94 at batch 32 on one Zen 4 core with AVX2 — at or above Eigen's GEMM.
+constexpr int kPanel = 16;
+constexpr int kRowBlock = 6;
+
+#if defined(__AVX2__) && defined(__FMA__)
+template <int R, int V>
+inline void GemmBlock(const float* x, int in, const float* panel, int out,
+                      float* y, bool accumulate) {
+  // Fully unrolled so the R·V accumulators stay in registers (without the
+  // pragmas GCC keeps the array on the stack and spills every iteration).
+  __m256 acc[R][V];
+#pragma GCC unroll 8
+  for (int r = 0; r < R; ++r) {
+#pragma GCC unroll 8
+    for (int v = 0; v < V; ++v) acc[r][v] = _mm256_setzero_ps();
+  }
+  for (int i = 0; i < in; ++i) {
+    const float* w = panel + size_t(i) * 8 * V;
+    __m256 wv[V];
+#pragma GCC unroll 8
+    for (int v = 0; v < V; ++v) wv[v] = _mm256_loadu_ps(w + 8 * v);
+#pragma GCC unroll 8
+    for (int r = 0; r < R; ++r) {
+      const __m256 xb = _mm256_broadcast_ss(x + size_t(r) * in + i);
+#pragma GCC unroll 8
+      for (int v = 0; v < V; ++v) {
+        acc[r][v] = _mm256_fmadd_ps(xb, wv[v], acc[r][v]);
+      }
+    }
+  }
+#pragma GCC unroll 8
+  for (int r = 0; r < R; ++r) {
+#pragma GCC unroll 8
+    for (int v = 0; v < V; ++v) {
+      float* dst = y + size_t(r) * out + 8 * v;
+      const __m256 base =
+          accumulate ? _mm256_loadu_ps(dst) : _mm256_setzero_ps();
+      _mm256_storeu_ps(dst, _mm256_add_ps(base, acc[r][v]));
+    }
+  }
+}
+#else
+// Portable version of the same kernel; the lane loops auto-vectorize.
+template <int R, int V>
+inline void GemmBlock(const float* x, int in, const float* panel, int out,
+                      float* y, bool accumulate) {
+  constexpr int kW = 8 * V;
+  float acc[R][kW] = {};
+  for (int i = 0; i < in; ++i) {
+    const float* w = panel + size_t(i) * kW;
+    for (int r = 0; r < R; ++r) {
+      const float xb = x[size_t(r) * in + i];
+      for (int c = 0; c < kW; ++c) acc[r][c] += xb * w[c];
+    }
+  }
+  for (int r = 0; r < R; ++r) {
+    for (int c = 0; c < kW; ++c) {
+      float& dst = y[size_t(r) * out + c];
+      dst = accumulate ? dst + acc[r][c] : acc[r][c];
+    }
+  }
+}
+#endif
+
+// All row blocks of one panel (the panel stays in cache across them).
+template <int V>
+void GemmPanel(const float* x, int n, int in, const float* panel, int out,
+               float* y, bool accumulate) {
+  int r = 0;
+  for (; r + kRowBlock <= n; r += kRowBlock) {
+    GemmBlock<kRowBlock, V>(x + size_t(r) * in, in, panel, out,
+                            y + size_t(r) * out, accumulate);
+  }
+  const float* xr = x + size_t(r) * in;
+  float* yr = y + size_t(r) * out;
+  static_assert(kRowBlock == 6);
+  switch (n - r) {
+    case 5:
+      GemmBlock<5, V>(xr, in, panel, out, yr, accumulate);
+      break;
+    case 4:
+      GemmBlock<4, V>(xr, in, panel, out, yr, accumulate);
+      break;
+    case 3:
+      GemmBlock<3, V>(xr, in, panel, out, yr, accumulate);
+      break;
+    case 2:
+      GemmBlock<2, V>(xr, in, panel, out, yr, accumulate);
+      break;
+    case 1:
+      GemmBlock<1, V>(xr, in, panel, out, yr, accumulate);
+      break;
+    default:
+      break;
+  }
+}
+
+// Y[n, out] (+)= X[n, in] · Wt[in, out], Wt also given packed as `wp`.
+void Gemm(const float* x, int n, int in, const float* wp, const float* wt,
+          int out, float* y, bool accumulate) {
+  int o = 0;
+  for (; o + kPanel <= out; o += kPanel, wp += size_t(in) * kPanel) {
+    GemmPanel<kPanel / 8>(x, n, in, wp, out, y + o, accumulate);
+  }
+  for (; o + 8 <= out; o += 8, wp += size_t(in) * 8) {
+    GemmPanel<1>(x, n, in, wp, out, y + o, accumulate);
+  }
+  for (; o < out; ++o) {  // Scalar tail (out % 8 columns).
+    for (int r = 0; r < n; ++r) {
+      float sum = 0.0f;
+      for (int i = 0; i < in; ++i) {
+        sum += x[size_t(r) * in + i] * wt[size_t(i) * out + o];
+      }
+      float& dst = y[size_t(r) * out + o];
+      dst = accumulate ? dst + sum : sum;
+    }
+  }
+}
+
+// Packs wt [in, out] into Gemm's panel layout.
+std::vector<float> PackPanels(const float* wt, int in, int out) {
+  std::vector<float> p;
+  p.reserve(size_t(in) * out);
+  int o = 0;
+  for (const int width : {kPanel, 8}) {
+    for (; o + width <= out; o += width) {
+      for (int i = 0; i < in; ++i) {
+        p.insert(p.end(), wt + size_t(i) * out + o,
+                 wt + size_t(i) * out + o + width);
+      }
+    }
+  }
+  return p;
+}
+
+// y[n, out] = x[n, in] · Wᵀ + b.
+void LinearForward(const Linear& l, const float* x, int n, float* y) {
+  Gemm(x, n, l.in, l.wp, l.wt, l.out, y, /*accumulate=*/false);
+  MatMap(y, n, l.out).rowwise() += l.B();
+}
+
+// y[n, :] += x[n, in] · Wᵀ + b (residual add).
+void LinearAccumulate(const Linear& l, const float* x, int n, float* y) {
+  Gemm(x, n, l.in, l.wp, l.wt, l.out, y, /*accumulate=*/true);
+  MatMap(y, n, l.out).rowwise() += l.B();
+}
+// ---------------------------------------------------------------------------
+
+// Row-wise LayerNorm (biased variance, eps inside the sqrt, as torch).
+void LayerNormForward(const Norm& ln, const float* x, int n, float* y) {
+  const ConstMatMap X(x, n, ln.dim);
+  MatMap Y(y, n, ln.dim);
+  const auto w = ConstRowVec(ln.w, ln.dim).array();
+  const auto b = ConstRowVec(ln.b, ln.dim).array();
+  for (int r = 0; r < n; ++r) {
+    const float mean = X.row(r).mean();
+    const float var = (X.row(r).array() - mean).square().mean();
+    const float inv = 1.0f / std::sqrt(var + kLnEps);
+    Y.row(r).array() = (X.row(r).array() - mean) * inv * w + b;
+  }
+}
+
+// GELU with the exact erf form (torch's default approximate='none').
+void GeluInPlace(float* x, int64_t n) {
+  auto a = Eigen::Map<Eigen::ArrayXf>(x, n);
+  a = 0.5f * a *
+      (1.0f + (a * static_cast<float>(std::numbers::sqrt2 / 2)).erf());
+}
+
+void SiluInPlace(float* x, int64_t n) {
+  auto a = Eigen::Map<Eigen::ArrayXf>(x, n);
+  a = a / (1.0f + (-a).exp());
+}
+
+// Sinusoidal embedding of s into dim dims, computed in double:
+// [sin(s f_0..f_{h-1}), cos(s f_0..f_{h-1})], f_j = exp(-ln(1e4) j / h).
+void Sinusoidal(double s, int dim, float* out) {
+  const int h = dim / 2;
+  for (int j = 0; j < h; ++j) {
+    const double f = std::exp(-std::log(10000.0) * j / h);
+    out[j] = static_cast<float>(std::sin(s * f));
+    out[h + j] = static_cast<float>(std::cos(s * f));
+  }
+}
+
+absl::Status CheckModality(const ModelConfig& c, int m, bool want_cloud) {
+  if (m < 0 || m >= c.num_modalities()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "modality index ", m, " out of range [0, ", c.num_modalities(), ")"));
+  }
+  if (want_cloud && c.modalities[m].kind != ModalityKind::kPointCloud) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "modality '", c.modalities[m].name, "' is not a point cloud"));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+struct Model::Weights {
+  Linear noise_fc1, noise_fc2, in_proj, out_proj;
+  std::vector<Block> blocks;
+  Norm ln_f;
+  std::vector<std::optional<CloudAE>> pcd;    // Per modality.
+  std::vector<float> noise_table;             // [K, E]: e(k) precomputed.
+  std::vector<float> pos;                     // [t_max, d]: sinusoidal_d(t).
+  std::deque<std::vector<float>> transposed;  // Owns Linear::wt and ::wp.
+};
+
+size_t ForwardWorkspace::capacity_bytes() const {
+  size_t n = 0;
+  for (const auto* v :
+       {&tokens_, &h_, &x_, &qkv_, &attn_, &ff_, &out_, &scores_}) {
+    n += v->capacity() * sizeof(float);
+  }
+  return n + offsets_.capacity() * sizeof(int);
+}
+
+float* ForwardWorkspace::Get(std::vector<float>& buf, size_t n) {
+  if (buf.size() < n) buf.resize(n);
+  return buf.data();
+}
+
+Model::Model(ModelConfig config, NoiseSchedule schedule, std::string checksum,
+             TensorMap tensors)
+    : config_(std::move(config)),
+      schedule_(std::move(schedule)),
+      checksum_(std::move(checksum)),
+      tensors_(std::move(tensors)) {}
+
+Model::~Model() = default;
+
+absl::StatusOr<std::shared_ptr<const Model>> Model::Load(
+    const std::string& path) {
+  MDF_ASSIGN_OR_RETURN(ModelFile file, ReadModelFile(path));
+  return FromFile(std::move(file));
+}
+
+absl::StatusOr<std::shared_ptr<const Model>> Model::FromFile(ModelFile file) {
+  MDF_RETURN_IF_ERROR(file.config.Validate());
+  MDF_RETURN_IF_ERROR(CheckTensors(file.config, file.tensors));
+  MDF_ASSIGN_OR_RETURN(
+      NoiseSchedule schedule,
+      NoiseSchedule::SquaredCosine(file.config.schedule.num_train_steps,
+                                   file.config.schedule.max_beta));
+  std::shared_ptr<Model> model(
+      new Model(std::move(file.config), std::move(schedule),
+                std::move(file.sha256), std::move(file.tensors)));
+  MDF_RETURN_IF_ERROR(model->Init());
+  return std::shared_ptr<const Model>(std::move(model));
+}
+
+absl::Status Model::Init() {
+  auto w = std::make_unique<Weights>();
+  // Linear weights are kept transposed ([in, out] row-major): the GEMM then
+  // reads them without a transpose and the small-batch kernel streams rows.
+  // The torch-layout copy is released.
+  auto lin = [this, &w](const std::string& name) {
+    Tensor& t = tensors_.at(name + ".weight");
+    const int out = static_cast<int>(t.shape[0]);
+    const int in = static_cast<int>(t.shape[1]);
+    std::vector<float>& wt = w->transposed.emplace_back(size_t(out) * in);
+    MatMap(wt.data(), in, out) =
+        ConstMatMap(t.data.data(), out, in).transpose();
+    std::vector<float>().swap(t.data);
+    const float* packed =
+        w->transposed.emplace_back(PackPanels(wt.data(), in, out)).data();
+    return Linear{wt.data(), tensors_.at(name + ".bias").data.data(), packed,
+                  out, in};
+  };
+  auto norm = [this](const std::string& name) {
+    const Tensor& w = tensors_.at(name + ".weight");
+    return Norm{w.data.data(), tensors_.at(name + ".bias").data.data(),
+                static_cast<int>(w.shape[0])};
+  };
+  w->noise_fc1 = lin("mdf.noise_emb.fc1");
+  w->noise_fc2 = lin("mdf.noise_emb.fc2");
+  w->in_proj = lin("mdf.in_proj");
+  for (int i = 0; i < config_.transformer.num_layers; ++i) {
+    const std::string b = absl::StrCat("mdf.blocks.", i, ".");
+    w->blocks.push_back(Block{norm(b + "ln1"), lin(b + "attn.qkv"),
+                              lin(b + "attn.proj"), norm(b + "ln2"),
+                              lin(b + "fc1"), lin(b + "fc2")});
+  }
+  w->ln_f = norm("mdf.ln_f");
+  w->out_proj = lin("mdf.out_proj");
+  for (const ModalityConfig& m : config_.modalities) {
+    if (m.kind != ModalityKind::kPointCloud) {
+      w->pcd.emplace_back();
+      continue;
+    }
+    const std::string p = "pcd." + m.name + ".";
+    CloudAE ae;
+    ae.fc1 = lin(p + "encoder.fc1");
+    ae.fc2 = lin(p + "encoder.fc2");
+    ae.fc3 = lin(p + "encoder.fc3");
+    ae.head = lin(p + "encoder.head");
+    ae.ln1 = norm(p + "encoder.ln1");
+    ae.ln2 = norm(p + "encoder.ln2");
+    ae.ln3 = norm(p + "encoder.ln3");
+    ae.dec1 = lin(p + "decoder.fc1");
+    ae.dec2 = lin(p + "decoder.fc2");
+    ae.dec3 = lin(p + "decoder.fc3");
+    ae.dec4 = lin(p + "decoder.fc4");
+    w->pcd.push_back(ae);
+  }
+  // e(k) depends only on k and weights: tabulate it for every level once.
+  const int K = schedule_.num_train_steps();
+  const int S = config_.transformer.noise_embed_dim;
+  const int E = config_.transformer.noise_hidden_dim;
+  std::vector<float> sin_table(static_cast<size_t>(K) * S);
+  for (int k = 0; k < K; ++k) Sinusoidal(k, S, &sin_table[size_t(k) * S]);
+  std::vector<float> hidden(static_cast<size_t>(K) * E);
+  LinearForward(w->noise_fc1, sin_table.data(), K, hidden.data());
+  SiluInPlace(hidden.data(), static_cast<int64_t>(hidden.size()));
+  w->noise_table.resize(static_cast<size_t>(K) * E);
+  LinearForward(w->noise_fc2, hidden.data(), K, w->noise_table.data());
+  const int d = config_.transformer.d_model;
+  const int t_max = config_.transformer.t_max;
+  w->pos.resize(static_cast<size_t>(t_max) * d);
+  for (int t = 0; t < t_max; ++t) Sinusoidal(t, d, &w->pos[size_t(t) * d]);
+  w_ = std::move(w);
+  return absl::OkStatus();
+}
+
+double Model::ForwardFlops(int num_timesteps) const {
+  const TransformerConfig& t = config_.transformer;
+  const double d = t.d_model;
+  const double din =
+      config_.feature_dim() + config_.num_modalities() * t.noise_hidden_dim;
+  const double per_layer =
+      3 * d * d + d * d + 2 * d * t.d_ff + 2 * num_timesteps * d;  // + attn
+  const double macs =
+      din * d + t.num_layers * per_layer + d * config_.feature_dim();
+  return 2.0 * macs * num_timesteps;
+}
+
+absl::Status Model::PredictNoise(std::span<const WindowRef> batch,
+                                 std::span<float* const> eps_out,
+                                 ForwardWorkspace* ws) const {
+  if (ws == nullptr) return absl::InvalidArgumentError("workspace is null");
+  if (eps_out.size() != batch.size()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("eps_out has ", eps_out.size(), " entries for ",
+                     batch.size(), " windows"));
+  }
+  if (batch.empty()) return absl::OkStatus();
+  const TransformerConfig& tc = config_.transformer;
+  const int d = tc.d_model, D = config_.feature_dim();
+  const int M = config_.num_modalities(), E = tc.noise_hidden_dim;
+  const int K = schedule_.num_train_steps();
+  const int din = D + M * E;
+  const int B = static_cast<int>(batch.size());
+  // Validate and compute packed token offsets.
+  ws->offsets_.resize(B + 1);
+  int n = 0;
+  for (int b = 0; b < B; ++b) {
+    const WindowRef& w = batch[b];
+    if (w.num_timesteps < 1 || w.num_timesteps > tc.t_max) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("window ", b, ": num_timesteps ", w.num_timesteps,
+                       " outside [1, ", tc.t_max, "]"));
+    }
+    if (w.features == nullptr || w.levels == nullptr || eps_out[b] == nullptr) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("window ", b, ": null features, levels or output"));
+    }
+    for (int i = 0; i < w.num_timesteps * M; ++i) {
+      if (w.levels[i] < 0 || w.levels[i] >= K) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("window ", b, ": level ", w.levels[i], " at cell ", i,
+                         " outside [0, ", K, ")"));
+      }
+    }
+    ws->offsets_[b] = n;
+    n += w.num_timesteps;
+  }
+  ws->offsets_[B] = n;
+
+  // Tokens [N, D + M·E]: per modality [x_{t,m}, e(k_{t,m})].
+  float* tokens = ws->Get(ws->tokens_, size_t(n) * din);
+  const Weights& W = *w_;
+  for (int b = 0; b < B; ++b) {
+    const WindowRef& w = batch[b];
+    for (int t = 0; t < w.num_timesteps; ++t) {
+      float* row = tokens + size_t(ws->offsets_[b] + t) * din;
+      const float* x = w.features + size_t(t) * D;
+      for (int m = 0; m < M; ++m) {
+        const int fd = config_.modalities[m].feature_dim;
+        row = std::copy_n(x, fd, row);
+        x += fd;
+        row = std::copy_n(&W.noise_table[size_t(w.levels[t * M + m]) * E], E,
+                          row);
+      }
+    }
+  }
+  // h [N, d] = in_proj(tokens) + pos_t.
+  float* h = ws->Get(ws->h_, size_t(n) * d);
+  LinearForward(W.in_proj, tokens, n, h);
+  MatMap H(h, n, d);
+  for (int b = 0; b < B; ++b) {
+    for (int t = 0; t < batch[b].num_timesteps; ++t) {
+      H.row(ws->offsets_[b] + t) += ConstRowVec(&W.pos[size_t(t) * d], d);
+    }
+  }
+  float* x = ws->Get(ws->x_, size_t(n) * d);
+  float* qkv = ws->Get(ws->qkv_, size_t(n) * 3 * d);
+  float* attn = ws->Get(ws->attn_, size_t(n) * d);
+  float* ff = ws->Get(ws->ff_, size_t(n) * tc.d_ff);
+  float* scores = ws->Get(ws->scores_, size_t(tc.t_max) * tc.t_max);
+  const int heads = tc.num_heads, dh = d / heads;
+  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
+  for (const Block& blk : W.blocks) {
+    // h = h + proj(attention(ln1(h))).
+    LayerNormForward(blk.ln1, h, n, x);
+    LinearForward(blk.qkv, x, n, qkv);  // [N, 3d] = q | k | v
+    for (int b = 0; b < B; ++b) {
+      const int off = ws->offsets_[b], T = batch[b].num_timesteps;
+      for (int hd = 0; hd < heads; ++hd) {
+        const float* base = qkv + size_t(off) * 3 * d + hd * dh;
+        const Strided Q(base, T, dh, Eigen::OuterStride<>(3 * d));
+        const Strided Kh(base + d, T, dh, Eigen::OuterStride<>(3 * d));
+        const Strided V(base + 2 * d, T, dh, Eigen::OuterStride<>(3 * d));
+        MatMap S(scores, T, T);  // [T, T]; keys only from this window.
+        // lazyProduct: coefficient-wise, no temporaries (a scaled
+        // operand would be materialized on the heap).
+        S.noalias() = Q.lazyProduct(Kh.transpose());
+        S *= scale;
+        for (int r = 0; r < T; ++r) {
+          const float mx = S.row(r).maxCoeff();
+          S.row(r) = (S.row(r).array() - mx).exp();
+          S.row(r) /= S.row(r).sum();
+        }
+        Eigen::Map<RowMat, 0, Eigen::OuterStride<>> O(
+            attn + size_t(off) * d + hd * dh, T, dh, Eigen::OuterStride<>(d));
+        O.noalias() = S.lazyProduct(V);
+      }
+    }
+    LinearAccumulate(blk.proj, attn, n, h);
+    // h = h + fc2(GELU(fc1(ln2(h)))).
+    LayerNormForward(blk.ln2, h, n, x);
+    LinearForward(blk.fc1, x, n, ff);
+    GeluInPlace(ff, int64_t(n) * tc.d_ff);
+    LinearAccumulate(blk.fc2, ff, n, h);
+  }
+  LayerNormForward(W.ln_f, h, n, x);
+  float* out = ws->Get(ws->out_, size_t(n) * D);
+  LinearForward(W.out_proj, x, n, out);
+  for (int b = 0; b < B; ++b) {
+    std::copy_n(out + size_t(ws->offsets_[b]) * D,
+                size_t(batch[b].num_timesteps) * D, eps_out[b]);
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<float>> Model::EncodeCloud(
+    int modality_index, std::span<const float> xyz, int num_points) const {
+  const std::span<const float> one[] = {xyz};
+  if (num_points < 1 || xyz.size() != size_t(num_points) * 3) {
+    MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, true));
+    return absl::InvalidArgumentError(
+        absl::StrCat("cloud has ", xyz.size(), " floats for num_points ",
+                     num_points, " (need num_points*3, num_points >= 1)"));
+  }
+  MDF_ASSIGN_OR_RETURN(auto latents, EncodeClouds(modality_index, one));
+  return std::move(latents[0]);
+}
+
+absl::StatusOr<std::vector<std::vector<float>>> Model::EncodeClouds(
+    int modality_index, std::span<const std::span<const float>> clouds) const {
+  MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, true));
+  const ModalityConfig& mc = config_.modalities[modality_index];
+  const CloudAE& ae = *w_->pcd[modality_index];
+  std::vector<std::vector<float>> out;
+  out.reserve(clouds.size());
+  RowMat p, a, a_ln, b, b_ln, c, c_ln;
+  for (size_t i = 0; i < clouds.size(); ++i) {
+    const std::span<const float> xyz = clouds[i];
+    if (xyz.empty() || xyz.size() % 3 != 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("cloud ", i, ": ", xyz.size(),
+                       " floats is not a positive multiple of 3"));
+    }
+    const int n = static_cast<int>(xyz.size() / 3);
+    p.resize(n, 3);
+    for (int r = 0; r < n; ++r) {
+      for (int k = 0; k < 3; ++k) {
+        const float v = xyz[size_t(r) * 3 + k];
+        if (!std::isfinite(v)) {
+          return absl::InvalidArgumentError(
+              absl::StrCat("cloud ", i, ": point ", r, " is not finite"));
+        }
+        p(r, k) = (v - mc.cloud_center[k]) / mc.cloud_scale;
+      }
+    }
+    // [n,3] → [n,64] → [n,128] → [n,256], max-pool → [256] → head.
+    a.resize(n, ae.fc1.out);
+    a_ln.resize(n, ae.fc1.out);
+    LinearForward(ae.fc1, p.data(), n, a.data());
+    LayerNormForward(ae.ln1, a.data(), n, a_ln.data());
+    a_ln = a_ln.cwiseMax(0.0f);
+    b.resize(n, ae.fc2.out);
+    b_ln.resize(n, ae.fc2.out);
+    LinearForward(ae.fc2, a_ln.data(), n, b.data());
+    LayerNormForward(ae.ln2, b.data(), n, b_ln.data());
+    b_ln = b_ln.cwiseMax(0.0f);
+    c.resize(n, ae.fc3.out);
+    c_ln.resize(n, ae.fc3.out);
+    LinearForward(ae.fc3, b_ln.data(), n, c.data());
+    LayerNormForward(ae.ln3, c.data(), n, c_ln.data());
+    const Eigen::RowVectorXf g = c_ln.colwise().maxCoeff();
+    std::vector<float> z(mc.feature_dim);
+    LinearForward(ae.head, g.data(), 1, z.data());
+    out.push_back(std::move(z));
+  }
+  return out;
+}
+
+namespace {
+
+// ε̂ of the point-wise decoder for x [n, 3] at level k given ctx = [z, temb].
+// fc1 is split as x·W_xᵀ + (W_ctx·ctx + b): the context part is shared by
+// all points, so it is computed once.
+void DecoderForward(const CloudAE& ae, std::span<const float> ctx,
+                    const float* x, int n, RowMat* h1, RowMat* h2, float* eps) {
+  const ConstMatMap W1t = ae.dec1.Wt();  // [3 + ctx, H]
+  const Eigen::RowVectorXf c =
+      Eigen::Map<const Eigen::RowVectorXf>(ctx.data(), ctx.size()) *
+          W1t.bottomRows(ctx.size()) +
+      ae.dec1.B();
+  h1->resize(n, ae.dec1.out);
+  h1->noalias() = ConstMatMap(x, n, 3) * W1t.topRows(3);
+  h1->rowwise() += c;
+  SiluInPlace(h1->data(), h1->size());
+  h2->resize(n, ae.dec2.out);
+  LinearForward(ae.dec2, h1->data(), n, h2->data());
+  SiluInPlace(h2->data(), h2->size());
+  LinearForward(ae.dec3, h2->data(), n, h1->data());
+  SiluInPlace(h1->data(), h1->size());
+  LinearForward(ae.dec4, h1->data(), n, eps);
+}
+
+}  // namespace
+
+absl::StatusOr<std::vector<float>> Model::DecoderEps(
+    int modality_index, std::span<const float> latent,
+    std::span<const float> x_k, int level) const {
+  MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, true));
+  const ModalityConfig& mc = config_.modalities[modality_index];
+  if (latent.size() != size_t(mc.feature_dim)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "latent has ", latent.size(), " values, expected ", mc.feature_dim));
+  }
+  if (x_k.empty() || x_k.size() % 3 != 0) {
+    return absl::InvalidArgumentError("x_k must be [num_points, 3]");
+  }
+  if (level < 0 || level >= schedule_.num_train_steps()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("level ", level, " out of range"));
+  }
+  const int td = config_.pcd.decoder_time_dim;
+  std::vector<float> ctx(latent.begin(), latent.end());
+  ctx.resize(latent.size() + td);
+  Sinusoidal(level, td, ctx.data() + latent.size());
+  const int n = static_cast<int>(x_k.size() / 3);
+  std::vector<float> eps(x_k.size());
+  RowMat h1, h2;
+  DecoderForward(*w_->pcd[modality_index], ctx, x_k.data(), n, &h1, &h2,
+                 eps.data());
+  return eps;
+}
+
+absl::StatusOr<std::vector<float>> Model::DecodeCloud(
+    int modality_index, std::span<const float> latent, int num_points,
+    int steps, float eta, uint64_t seed) const {
+  MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, true));
+  const ModalityConfig& mc = config_.modalities[modality_index];
+  if (latent.size() != size_t(mc.feature_dim)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "latent has ", latent.size(), " values, expected ", mc.feature_dim));
+  }
+  for (float v : latent) {
+    if (!std::isfinite(v)) {
+      return absl::InvalidArgumentError("latent is not finite");
+    }
+  }
+  if (num_points < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("num_points must be >= 1, got ", num_points));
+  }
+  if (!(eta >= 0.0f) || !std::isfinite(eta)) {
+    return absl::InvalidArgumentError("eta must be finite and >= 0");
+  }
+  MDF_ASSIGN_OR_RETURN(const std::vector<int> taus,
+                       schedule_.DdimTimesteps(steps));
+  const int td = config_.pcd.decoder_time_dim;
+  const size_t n3 = size_t(num_points) * 3;
+  NormalRng rng(seed);
+  std::vector<float> x(n3), eps(n3), z(n3);
+  rng.Fill(x);
+  std::vector<float> ctx(latent.begin(), latent.end());
+  ctx.resize(latent.size() + td);
+  RowMat h1, h2;
+  const CloudAE& ae = *w_->pcd[modality_index];
+  for (size_t i = 0; i < taus.size(); ++i) {
+    const int tau = taus[i];
+    Sinusoidal(tau, td, ctx.data() + latent.size());
+    DecoderForward(ae, ctx, x.data(), num_points, &h1, &h2, eps.data());
+    const double ab = schedule_.alpha_bar(tau);
+    const double ab_prev =
+        i + 1 < taus.size() ? schedule_.alpha_bar(taus[i + 1]) : 1.0;
+    const double sigma =
+        eta * std::sqrt((1 - ab_prev) / (1 - ab)) * std::sqrt(1 - ab / ab_prev);
+    const double c_eps = std::sqrt(std::max(0.0, 1 - ab_prev - sigma * sigma));
+    if (eta > 0) rng.Fill(z);
+    for (size_t j = 0; j < n3; ++j) {
+      const double x0 = (x[j] - std::sqrt(1 - ab) * eps[j]) / std::sqrt(ab);
+      double v = std::sqrt(ab_prev) * x0 + c_eps * eps[j];
+      if (eta > 0) v += sigma * z[j];
+      x[j] = static_cast<float>(v);
+    }
+  }
+  for (int p = 0; p < num_points; ++p) {
+    for (int k = 0; k < 3; ++k) {
+      float& v = x[size_t(p) * 3 + k];
+      v = v * mc.cloud_scale + mc.cloud_center[k];
+    }
+  }
+  return x;
+}
+
+absl::Status Model::NormalizeFeature(int modality_index,
+                                     std::span<const float> in,
+                                     std::span<float> out) const {
+  MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, false));
+  const ModalityConfig& mc = config_.modalities[modality_index];
+  if (in.size() != size_t(mc.feature_dim) || out.size() != in.size()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "modality '", mc.name, "' has feature_dim ", mc.feature_dim, ", got ",
+        in.size(), " in / ", out.size(), " out"));
+  }
+  for (size_t i = 0; i < in.size(); ++i) {
+    out[i] = (in[i] - mc.mean[i]) / mc.std[i];
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Model::DenormalizeFeature(int modality_index,
+                                       std::span<const float> in,
+                                       std::span<float> out) const {
+  MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, false));
+  const ModalityConfig& mc = config_.modalities[modality_index];
+  if (in.size() != size_t(mc.feature_dim) || out.size() != in.size()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "modality '", mc.name, "' has feature_dim ", mc.feature_dim, ", got ",
+        in.size(), " in / ", out.size(), " out"));
+  }
+  for (size_t i = 0; i < in.size(); ++i) {
+    out[i] = in[i] * mc.std[i] + mc.mean[i];
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace mdf

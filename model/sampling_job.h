@@ -1,0 +1,94 @@
+// DDIM sampling over a block spec (DESIGN.md §1 "Inference = choosing K"):
+// every cell (t, m) of a [T, M] window is a condition, target or discard.
+//   condition: the given clean normalized value at level 0; never updated, so
+//              it is bit-identical in the result;
+//   discard:   level K-1 holding one fixed N(0, I) draw; never updated;
+//   target:    starts N(0, I) and follows DDIM (model/ARCHITECTURE.md):
+//              at step i (i = S-1 … 0) its level is τ_i and
+//              x̂⁰ = (x - √(1-ᾱ_τ) ε̂) / √ᾱ_τ,
+//              σ  = η √((1-ᾱ_prev)/(1-ᾱ_τ)) √(1-ᾱ_τ/ᾱ_prev),
+//              x' = √ᾱ_prev x̂⁰ + √(1-ᾱ_prev-σ²) ε̂ + σ z,  ᾱ_prev = 1 at i=0.
+// One window per step; S forward passes in all.
+//
+// Noise (NormalRng, model/normal_rng.h, seeded with spec.seed), drawn in this
+// order: a [T, D] block for target initialisation (only target dims used),
+// a [T, D] block for discard cells (only discard dims used), then — only if
+// eta > 0 — one [T, D] block z per step. Parity hook: `initial_noise` and
+// `discard_noise`, when non-empty, replace the first two blocks (the RNG
+// draws them anyway so the η noise stream does not depend on the hook).
+//
+// Thread-safety: EngineJob rules (one driving thread at a time).
+#ifndef MDF_MODEL_SAMPLING_JOB_H_
+#define MDF_MODEL_SAMPLING_JOB_H_
+
+#include <cstdint>
+#include <memory>
+#include <span>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "model/engine_job.h"
+#include "model/model.h"
+#include "model/normal_rng.h"
+
+namespace mdf {
+
+enum class CellRole : uint8_t { kCondition = 0, kTarget = 1, kDiscard = 2 };
+
+struct SampleSpec {
+  int num_timesteps = 0;  // T, 1..t_max.
+  // [T, D] normalized features; read only at condition cells (others may be
+  // anything finite, e.g. 0).
+  std::vector<float> values;
+  std::vector<CellRole> roles;  // [T, M] row-major.
+  int steps = 50;               // S, 1..K.
+  float eta = 0.0f;             // >= 0; 0 = deterministic DDIM.
+  uint64_t seed = 0;
+  // Optional, [T, D] each (see header comment). Empty = drawn from the RNG.
+  std::vector<float> initial_noise;
+  std::vector<float> discard_noise;
+};
+
+class DdimSampleJob : public EngineJob {
+ public:
+  // Validates spec against model.config(): INVALID_ARGUMENT naming the field
+  // ("num_timesteps", "values", "roles", "steps", "eta", "initial_noise",
+  // "discard_noise"), including non-finite condition values. The job copies
+  // what it needs from `model`; drive it only with a model of the same
+  // config (the server keeps the shared_ptr alongside the job).
+  static absl::StatusOr<std::unique_ptr<DdimSampleJob>> Create(
+      const Model& model, SampleSpec spec);
+
+  bool done() const override { return step_ >= num_steps(); }
+  std::span<const WindowRef> PendingWindows() const override;
+  void Advance(std::span<const float* const> eps) override;
+  int remaining_steps() const override { return num_steps() - step_; }
+
+  int num_steps() const { return static_cast<int>(timesteps_.size()); }
+  // [T, D] normalized features. Final once done(); before that, the current
+  // iterate (targets at level τ of the next step).
+  std::span<const float> result() const { return x_; }
+  int num_timesteps() const { return T_; }
+
+ private:
+  DdimSampleJob() = default;
+  void SetLevels();
+
+  int T_ = 0, D_ = 0, M_ = 0, K_ = 0;
+  float eta_ = 0.0f;
+  std::vector<int> offsets_, dims_;  // Per modality.
+  std::vector<CellRole> roles_;
+  std::vector<uint8_t> target_dim_;  // [T, D]: 1 where the dim is a target.
+  std::vector<int> timesteps_;       // Visiting order τ_{S-1} … τ_0.
+  std::vector<double> alpha_bar_;    // ᾱ at timesteps_[i].
+  std::vector<float> x_;             // [T, D] current window.
+  std::vector<int32_t> levels_;      // [T, M].
+  std::vector<float> z_;             // [T, D] η noise scratch.
+  WindowRef window_;
+  int step_ = 0;
+  NormalRng rng_{0};
+};
+
+}  // namespace mdf
+
+#endif  // MDF_MODEL_SAMPLING_JOB_H_

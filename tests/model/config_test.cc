@@ -1,0 +1,91 @@
+#include "model/config.h"
+
+#include "common/status_matchers.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "model/random_init.h"
+
+namespace mdf {
+namespace {
+
+using ::mdf::testing::IsOk;
+using ::mdf::testing::IsOkAndHolds;
+using ::mdf::testing::StatusIs;
+using ::testing::HasSubstr;
+
+TEST(ModelConfigTest, StockConfigsValidate) {
+  EXPECT_THAT(TinyConfig().Validate(), IsOk());
+  EXPECT_THAT(ReferenceConfig().Validate(), IsOk());
+}
+
+TEST(ModelConfigTest, ReferenceHelpers) {
+  const ModelConfig c = ReferenceConfig();
+  EXPECT_EQ(c.feature_dim(), 64 + 64 + 6 + 6 + 16 + 1);
+  EXPECT_EQ(c.num_modalities(), 6);
+  EXPECT_EQ(c.feature_offset(0), 0);
+  EXPECT_EQ(c.feature_offset(2), 128);
+  EXPECT_EQ(c.feature_offset(5), 156);
+  EXPECT_THAT(c.ModalityIndex("proprio"), IsOkAndHolds(4));
+  EXPECT_THAT(c.ModalityIndex("lidar"),
+              StatusIs(absl::StatusCode::kNotFound, HasSubstr("lidar")));
+}
+
+TEST(ModelConfigTest, JsonRoundTripPreservesEverything) {
+  ModelConfig c = TinyConfig();
+  c.modalities[1].anomaly_nominal = NominalScore{0.25, 0.5};
+  c.env = {{"task", "peg"}, {"rate", 10}};
+  const nlohmann::json j = c.ToJson();
+  absl::StatusOr<ModelConfig> back = ModelConfig::FromJson(j);
+  ASSERT_THAT(back, IsOk());
+  EXPECT_EQ(back->ToJson(), j);
+  EXPECT_EQ(back->modalities[0].std, c.modalities[0].std);
+  EXPECT_EQ(back->modalities[0].cloud_center, c.modalities[0].cloud_center);
+  ASSERT_TRUE(back->modalities[1].anomaly_nominal.has_value());
+  EXPECT_EQ(back->modalities[1].anomaly_nominal->std, 0.5);
+  EXPECT_FALSE(back->modalities[2].anomaly_nominal.has_value());
+  EXPECT_EQ(back->env["task"], "peg");
+}
+
+TEST(ModelConfigTest, ValidateNamesTheBadField) {
+  ModelConfig c = TinyConfig();
+  c.modalities[1].std[2] = 0.0f;
+  EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("modalities[1].std[2]")));
+  c = TinyConfig();
+  c.transformer.num_heads = 3;
+  EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("transformer.num_heads")));
+  c = TinyConfig();
+  c.anomaly.levels = {0};
+  EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("anomaly.levels[0]")));
+  c = TinyConfig();
+  c.modalities[2].name = "wrench";
+  EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("modalities[2].name")));
+  c = TinyConfig();
+  c.modalities[0].raw_dim = 4;
+  EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("modalities[0].raw_dim")));
+}
+
+TEST(ModelConfigTest, FromJsonNamesMissingKey) {
+  nlohmann::json j = TinyConfig().ToJson();
+  j["transformer"].erase("d_ff");
+  EXPECT_THAT(ModelConfig::FromJson(j),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("transformer.d_ff is missing")));
+  j = TinyConfig().ToJson();
+  j["modalities"][1]["kind"] = "image";
+  EXPECT_THAT(ModelConfig::FromJson(j),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("modalities[1].kind")));
+  j = TinyConfig().ToJson();
+  j["modalities"][0]["mean"] = "zero";
+  EXPECT_THAT(ModelConfig::FromJson(j),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("modalities[0].mean has the wrong type")));
+}
+
+}  // namespace
+}  // namespace mdf
