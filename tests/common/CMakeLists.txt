@@ -4,3 +4,4 @@ mdf_add_test(grpc_status_test SOURCES grpc_status_test.cc
   DEPS mdf::mdf_common_grpc mdf::mdf_common_testing)
 mdf_add_test(logging_test SOURCES logging_test.cc
   DEPS mdf::mdf_common mdf::mdf_common_testing)
+add_subdirectory(pointcloud)

@@ -1,0 +1,56 @@
+// Scripted insertion expert with privileged state (hole pose, peg tip):
+// approach above the hole → align → descend under compliance → spiral
+// search if the peg lands on the rim → insert. It acts only through
+// Cell::Step() actions (no teleporting, collisions always on), so its
+// demonstrations carry realistic F/T and point clouds.
+//
+// The expert's estimate of the hole position is perturbed (Gaussian,
+// hole_noise_std per axis, clipped to 2.5σ) as a real perception estimate
+// would be; that is what makes the spiral search necessary in some episodes.
+//
+// Thread-safety: one Expert per Cell.
+#ifndef MDF_SIM_CLIENT_EXPERT_H_
+#define MDF_SIM_CLIENT_EXPERT_H_
+
+#include <cstdint>
+#include <random>
+
+#include "Eigen/Core"
+#include "sim_client/cell.h"
+
+namespace mdf::sim {
+
+struct ExpertConfig {
+  double hole_noise_std = 0.0006;  // m
+  double approach_height = 0.015;  // tip above the entrance before descent
+  double descend_step = 0.006;     // m per policy step in free space
+  double press_offset = 0.006;     // target below the tip when in contact
+  double spiral_pitch = 0.0006;    // m per turn
+  double spiral_step = 0.0008;     // arc length per policy step (m)
+  double search_gain = 3.0;        // lateral over-drive during the search
+};
+
+class Expert {
+ public:
+  enum class Phase { kApproach, kDescend, kSearch, kInsert };
+
+  explicit Expert(const ExpertConfig& config = {}) : config_(config) {}
+
+  // Call after every Cell::Reset(); draws the hole estimate from `seed`.
+  void Reset(const Cell& cell, uint64_t seed);
+  // Action for the cell's current state.
+  Vector6d Act(const Cell& cell);
+  Phase phase() const { return phase_; }
+
+ private:
+  ExpertConfig config_;
+  Eigen::Vector3d hole_estimate_ = Eigen::Vector3d::Zero();
+  Phase phase_ = Phase::kApproach;
+  double spiral_angle_ = 0.0;
+  int stall_steps_ = 0;
+  double last_depth_ = 0.0;
+};
+
+}  // namespace mdf::sim
+
+#endif  // MDF_SIM_CLIENT_EXPERT_H_

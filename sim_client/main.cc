@@ -1,0 +1,280 @@
+// mdf_sim: collect expert demonstrations, render the cell, benchmark it.
+//
+//   mdf_sim collect --episodes 20 --workers 2 --out demos.h5 [--keep-failures]
+//                   [--seed 0] [--clearance 0.0005]
+//   mdf_sim render  --seed 0 --out DIR [--episode]
+//   mdf_sim bench   [--episodes 3] [--seed 0]
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "common/logging.h"
+#include "common/status_macros.h"
+#include "sim_client/cell.h"
+#include "sim_client/dataset.h"
+#include "sim_client/expert.h"
+#include "sim_client/render.h"
+
+ABSL_FLAG(int, episodes, 20, "episodes to run (collect, bench)");
+ABSL_FLAG(int, workers, 2, "collector threads, one Cell each");
+ABSL_FLAG(std::string, out, "", "output file (collect) or directory (render)");
+ABSL_FLAG(bool, keep_failures, false, "also store failed episodes");
+ABSL_FLAG(uint64_t, seed, 0, "first episode seed (episode i uses seed + i)");
+ABSL_FLAG(double, clearance, 0.0005, "diametral hole clearance (m)");
+ABSL_FLAG(double, valid_fraction, 0.1, "share of demos in /mask/valid");
+ABSL_FLAG(bool, episode, false, "render: export every step of an episode");
+ABSL_FLAG(std::string, log_level, "info", "spdlog level");
+
+namespace mdf::sim {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Seconds(Clock::time_point a, Clock::time_point b) {
+  return std::chrono::duration<double>(b - a).count();
+}
+
+CellConfig ConfigFromFlags() {
+  CellConfig c;
+  c.world.hole_clearance = absl::GetFlag(FLAGS_clearance);
+  return c;
+}
+
+void Progress(int done, int total, int successes, double elapsed) {
+  const int width = 30;
+  const int filled = total > 0 ? width * done / total : width;
+  const double eta = done > 0 ? elapsed / done * (total - done) : 0.0;
+  std::fprintf(stderr, "\r[%s%s] %d/%d episodes  success %5.1f%%  ETA %4.0fs ",
+               std::string(filled, '#').c_str(),
+               std::string(width - filled, '.').c_str(), done, total,
+               done > 0 ? 100.0 * successes / done : 0.0, eta);
+  std::fflush(stderr);
+}
+
+absl::Status Collect() {
+  const int episodes = absl::GetFlag(FLAGS_episodes);
+  const int workers = std::max(1, absl::GetFlag(FLAGS_workers));
+  const std::string out = absl::GetFlag(FLAGS_out);
+  const uint64_t seed0 = absl::GetFlag(FLAGS_seed);
+  const bool keep = absl::GetFlag(FLAGS_keep_failures);
+  if (out.empty()) return absl::InvalidArgumentError("--out is required");
+  const CellConfig config = ConfigFromFlags();
+  MDF_ASSIGN_OR_RETURN(auto writer,
+                       DatasetWriter::Create(out, ToJson(config).dump()));
+
+  std::mutex mu;
+  std::map<int, absl::StatusOr<EpisodeRecord>> results;  // guarded by mu
+  std::atomic<int> next{0};
+  std::vector<std::thread> threads;
+  for (int w = 0; w < workers; ++w) {
+    threads.emplace_back([&] {
+      auto cell = Cell::Create(config);
+      while (true) {
+        const int i = next.fetch_add(1);
+        if (i >= episodes) break;
+        absl::StatusOr<EpisodeRecord> r =
+            cell.ok() ? RecordExpertEpisode(**cell, seed0 + i)
+                      : absl::StatusOr<EpisodeRecord>(cell.status());
+        std::lock_guard<std::mutex> lock(mu);
+        results.emplace(i, std::move(r));
+      }
+    });
+  }
+  // Write in episode order so the file does not depend on thread timing.
+  const auto t0 = Clock::now();
+  int written = 0, successes = 0;
+  absl::Status status;
+  for (int i = 0; i < episodes; ++i) {
+    absl::StatusOr<EpisodeRecord> r = absl::UnknownError("");
+    while (true) {
+      {
+        std::lock_guard<std::mutex> lock(mu);
+        auto it = results.find(i);
+        if (it != results.end()) {
+          r = std::move(it->second);
+          results.erase(it);
+          break;
+        }
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    if (!r.ok()) {
+      status = r.status();
+      next = episodes;  // stop the workers
+      break;
+    }
+    successes += r->success;
+    if (r->success || keep) {
+      if (status = writer->Append(*r); !status.ok()) {
+        next = episodes;
+        break;
+      }
+      ++written;
+    }
+    Progress(i + 1, episodes, successes, Seconds(t0, Clock::now()));
+  }
+  for (auto& t : threads) t.join();
+  std::fprintf(stderr, "\n");
+  MDF_RETURN_IF_ERROR(status);
+  MDF_RETURN_IF_ERROR(
+      writer->Finish(absl::GetFlag(FLAGS_valid_fraction), seed0));
+  spdlog::info("wrote {} demos to {} ({} / {} successful, {:.1f} s)", written,
+               out, successes, episodes, Seconds(t0, Clock::now()));
+  return absl::OkStatus();
+}
+
+absl::Status RenderFrame(Cell& cell, const Observation& obs,
+                         const std::string& dir, const std::string& prefix) {
+  const CameraConfig& cam = cell.config().camera;
+  MDF_RETURN_IF_ERROR(
+      WritePng(absl::StrCat(dir, "/", prefix, "depth.png"),
+               DepthToImage(cell.last_depth(), static_cast<float>(cam.near_m),
+                            static_cast<float>(cam.far_m), 5)));
+  const CameraConfig side =
+      SideViewCamera(cell.privileged().hole_frame.translation());
+  return WritePng(
+      absl::StrCat(dir, "/", prefix, "side.png"),
+      RenderSideView(cell.world(), side, obs.pcd_partial, obs.pcd_full));
+}
+
+absl::Status Render() {
+  const std::string dir = absl::GetFlag(FLAGS_out);
+  if (dir.empty()) return absl::InvalidArgumentError("--out DIR is required");
+  std::filesystem::create_directories(dir);
+  const uint64_t seed = absl::GetFlag(FLAGS_seed);
+  MDF_ASSIGN_OR_RETURN(auto cell, Cell::Create(ConfigFromFlags()));
+  MDF_RETURN_IF_ERROR(cell->Reset(seed));
+  Expert expert;
+  expert.Reset(*cell, seed);
+  MDF_ASSIGN_OR_RETURN(Observation obs, cell->Observe());
+  MDF_RETURN_IF_ERROR(RenderFrame(*cell, obs, dir, ""));
+  MDF_RETURN_IF_ERROR(WritePly(dir + "/pcd_partial.ply", obs.pcd_partial));
+  MDF_RETURN_IF_ERROR(WritePly(dir + "/pcd_full.ply", obs.pcd_full));
+  MDF_RETURN_IF_ERROR(
+      WritePly(dir + "/raw_camera.ply",
+               cell->camera().ToPointCloud(cell->last_depth())));
+  if (absl::GetFlag(FLAGS_episode)) {
+    int k = 0;
+    while (true) {
+      MDF_RETURN_IF_ERROR(
+          RenderFrame(*cell, obs, dir, absl::StrFormat("frame_%03d_", k++)));
+      if (cell->done()) break;
+      MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
+      MDF_ASSIGN_OR_RETURN(obs, cell->Observe());
+    }
+    spdlog::info("episode seed {}: {} frames, success {}", seed, k,
+                 cell->success());
+  }
+  spdlog::info("wrote images and PLY files to {}", dir);
+  return absl::OkStatus();
+}
+
+absl::Status Bench() {
+  const int episodes = std::max(1, absl::GetFlag(FLAGS_episodes));
+  const uint64_t seed0 = absl::GetFlag(FLAGS_seed);
+  MDF_ASSIGN_OR_RETURN(auto cell, Cell::Create(ConfigFromFlags()));
+  const CellConfig& c = cell->config();
+  double t_step = 0, t_rays = 0, t_pcl = 0, t_obs = 0, sim_time = 0;
+  long steps = 0, obs_count = 0, points_in = 0;
+  std::mt19937_64 rng(1);
+  for (int e = 0; e < episodes; ++e) {
+    MDF_RETURN_IF_ERROR(cell->Reset(seed0 + e));
+    Expert expert;
+    expert.Reset(*cell, seed0 + e);
+    while (!cell->done()) {
+      auto t0 = Clock::now();
+      MDF_ASSIGN_OR_RETURN(Observation obs, cell->Observe());
+      auto t1 = Clock::now();
+      // Time the sensing parts again on the same state, separately.
+      const DepthImage img = cell->camera().Render(cell->world(), rng);
+      auto t2 = Clock::now();
+      const pointcloud::PointMatrix raw = cell->camera().ToPointCloud(img);
+      auto pcd = pointcloud::Preprocess(raw, c.pcd);
+      auto t3 = Clock::now();
+      MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
+      auto t4 = Clock::now();
+      t_obs += Seconds(t0, t1);
+      t_rays += Seconds(t1, t2);
+      t_pcl += Seconds(t2, t3);
+      t_step += Seconds(t3, t4);
+      points_in += raw.rows();
+      ++obs_count;
+      ++steps;
+      (void)pcd;
+      (void)obs;
+    }
+    sim_time += cell->step_count() / c.policy_hz;
+  }
+  const int per =
+      static_cast<int>(std::lround(1.0 / (c.policy_hz * c.world.physics_dt)));
+  const double wall = t_step + t_obs;
+  std::printf(
+      "mdf_sim bench: %d episodes, %ld policy steps, %.1f s simulated\n"
+      "  camera %dx%d, physics %.0f Hz, policy %.0f Hz, one thread\n"
+      "  physics+control : %8.3f ms / policy step (%.1f us / physics step)\n"
+      "  camera rays     : %8.3f ms / frame (%.2f us / ray)\n"
+      "  PCL crop+voxel+FPS: %6.3f ms / frame (%.0f raw points in)\n"
+      "  observe (all sensors): %5.3f ms / step\n"
+      "  real-time factor (physics+control+sensing): %.2fx\n",
+      episodes, steps, sim_time, c.camera.width, c.camera.height,
+      1.0 / c.world.physics_dt, c.policy_hz, 1e3 * t_step / steps,
+      1e6 * t_step / (steps * per), 1e3 * t_rays / obs_count,
+      1e6 * t_rays / (obs_count * c.camera.width * c.camera.height),
+      1e3 * t_pcl / obs_count, double(points_in) / obs_count,
+      1e3 * t_obs / obs_count, sim_time / wall);
+  return absl::OkStatus();
+}
+
+}  // namespace
+}  // namespace mdf::sim
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "mdf_sim collect|render|bench [flags]; see sim_client/main.cc");
+  // Accept the documented "--keep-failures" spelling (absl flags use _).
+  std::vector<std::string> args(argv, argv + argc);
+  for (auto& a : args) {
+    if (a.rfind("--", 0) == 0) {
+      const size_t eq = a.find('=');
+      std::replace(a.begin() + 2,
+                   eq == std::string::npos ? a.end() : a.begin() + eq, '-',
+                   '_');
+    }
+  }
+  std::vector<char*> cargs;
+  for (auto& a : args) cargs.push_back(a.data());
+  std::vector<char*> rest =
+      absl::ParseCommandLine(static_cast<int>(cargs.size()), cargs.data());
+  if (auto s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level)); !s.ok()) {
+    std::fprintf(stderr, "%s\n", s.ToString().c_str());
+    return 2;
+  }
+  const std::string cmd = rest.size() > 1 ? rest[1] : "";
+  absl::Status status;
+  if (cmd == "collect") {
+    status = mdf::sim::Collect();
+  } else if (cmd == "render") {
+    status = mdf::sim::Render();
+  } else if (cmd == "bench") {
+    status = mdf::sim::Bench();
+  } else {
+    std::fprintf(stderr, "usage: mdf_sim collect|render|bench [flags]\n");
+    return 2;
+  }
+  if (!status.ok()) {
+    spdlog::error("{}", status.ToString());
+    return 1;
+  }
+  return 0;
+}
