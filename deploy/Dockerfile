@@ -38,6 +38,6 @@ ENV MDF_GRPC_ADDRESS=0.0.0.0:50051 \
     MDF_METRICS_ADDRESS=0.0.0.0:9464 \
     MDF_MODEL_REPOSITORY=/opt/mdf/models
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
-  CMD ["mdfctl", "health", "--server=127.0.0.1:50051", "--deadline_ms=2000"]
+  CMD ["mdfctl", "health", "--target=127.0.0.1:50051", "--timeout_ms=2000"]
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["mdf-entrypoint"]

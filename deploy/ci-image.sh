@@ -59,7 +59,7 @@ podman run -d --name "$name" \
 
 echo "ci-image: waiting for SERVING"
 for i in $(seq 1 60); do
-  if "$mdfctl" health --server="127.0.0.1:${grpc_port}" --deadline_ms=1000 >/dev/null 2>&1; then
+  if "$mdfctl" health --target="127.0.0.1:${grpc_port}" --timeout_ms=1000 >/dev/null 2>&1; then
     break
   fi
   if [[ $i == 60 ]]; then podman logs "$name"; echo "ci-image: never healthy"; exit 1; fi
@@ -68,8 +68,8 @@ done
 health=$(podman inspect "$name" --format '{{.State.Health.Status}}' 2>/dev/null || echo "n/a")
 echo "ci-image: serving (container health: $health)"
 
-"$mdfctl" info --server="127.0.0.1:${grpc_port}"
-"$mdfctl" sample-actions --server="127.0.0.1:${grpc_port}" --steps=10
+"$mdfctl" info --target="127.0.0.1:${grpc_port}"
+"$mdfctl" sample-actions --target="127.0.0.1:${grpc_port}" --steps=10
 metrics=$(curl -fsS "http://127.0.0.1:${metrics_port}/metrics")
 echo "$metrics" | promtool check metrics >/dev/null 2>&1 || {
   echo "$metrics" | promtool check metrics || true

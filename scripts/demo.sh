@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# The main job: installs dependencies and builds if needed, starts mdf_server
+# on the bundled model, runs simulated KUKA iiwa peg-insertion episodes against
+# it over gRPC (StreamControl), prints success and chunk latency, and stops the
+# server with SIGTERM (graceful drain).
+#
+# Usage: scripts/demo.sh [--episodes N] [--seed S] [extra mdf_sim_client flags]
+# Env:   MDF_BUILD_DIR (default build), MDF_DEMO_PORT (default 50061)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+build_dir="${MDF_BUILD_DIR:-$root/build}"
+port="${MDF_DEMO_PORT:-50061}"
+metrics_port=$((port + 1000))
+episodes=3
+seed=1000
+extra=()
+while (($#)); do
+  case "$1" in
+    --episodes) episodes="$2"; shift 2 ;;
+    --seed) seed="$2"; shift 2 ;;
+    *) extra+=("$1"); shift ;;
+  esac
+done
+
+"$root/scripts/build.sh" >/dev/null
+echo "demo: build ready in $build_dir"
+
+repo="$root/models"
+if ! compgen -G "$repo/*/*/model.safetensors" >/dev/null; then
+  # No trained weights are bundled yet (issue 6 ships models/peg_insert/1).
+  # Serve an UNTRAINED model of the reference size so the whole pipeline runs;
+  # its actions are random, so expect 0% success.
+  repo="$build_dir/demo_models"
+  mkdir -p "$repo/untrained_reference/1"
+  [[ -f "$repo/untrained_reference/1/model.safetensors" ]] ||
+    "$build_dir/model/mdf_model_tool" make-random --config reference --seed 1 \
+      --out "$repo/untrained_reference/1/model.safetensors" >/dev/null
+  echo "demo: WARNING: no trained model in models/ yet; serving an untrained" \
+       "random-weight model (success will be ~0%)"
+fi
+
+log="$build_dir/demo_server.log"
+"$build_dir/server/mdf_server" --model_repository="$repo" \
+  --grpc_address="127.0.0.1:$port" --metrics_address="127.0.0.1:$metrics_port" \
+  >"$log" 2>&1 &
+server_pid=$!
+trap 'kill "$server_pid" 2>/dev/null || true' EXIT
+
+mdfctl="$build_dir/client/mdfctl"
+for i in $(seq 1 120); do
+  if "$mdfctl" health --target="127.0.0.1:$port" --timeout_ms=500 >/dev/null 2>&1; then break; fi
+  if ! kill -0 "$server_pid" 2>/dev/null; then cat "$log"; echo "demo: server died"; exit 1; fi
+  if [[ $i == 120 ]]; then cat "$log"; echo "demo: server not SERVING after 60 s"; exit 1; fi
+  sleep 0.5
+done
+echo "demo: server SERVING on 127.0.0.1:$port (metrics on :$metrics_port)"
+"$mdfctl" info --target="127.0.0.1:$port" | head -1
+
+"$build_dir/sim_client/mdf_sim_client" --server="127.0.0.1:$port" \
+  --episodes="$episodes" --seed="$seed" \
+  --report="$build_dir/demo_report.json" "${extra[@]}"
+echo "demo: report in $build_dir/demo_report.json"
+
+kill -TERM "$server_pid"
+wait "$server_pid"
+trap - EXIT
+echo "demo: server stopped cleanly"

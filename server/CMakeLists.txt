@@ -1,0 +1,36 @@
+# server/: the serving core (mdf_serving: model manager, continuous-batching
+# scheduler, request builders, stream sessions — testable without gRPC), the
+# gRPC layer on top (mdf_grpc_service: MdfService/MdfAdmin on the callback
+# API, health, reflection, /metrics) and the mdf_server binary.
+find_package(prometheus-cpp CONFIG REQUIRED)
+
+mdf_add_library(mdf_serving
+  SOURCES
+    thread_pool.cc
+    metrics.cc
+    model_repository.cc
+    served_model.cc
+    model_manager.cc
+    scheduler.cc
+    request_builder.cc
+    serving_core.cc
+    session.cc
+  DEPS
+    mdf_model mdf_proto mdf_common
+    absl::status absl::statusor absl::strings absl::synchronization
+    absl::time absl::any_invocable
+    prometheus-cpp::core)
+
+mdf_add_library(mdf_grpc_service
+  SOURCES
+    grpc_service.cc
+    mdf_server.cc
+  DEPS
+    mdf_serving mdf_common_grpc mdf_proto
+    gRPC::grpc++ gRPC::grpc++_reflection prometheus-cpp::pull)
+
+mdf_add_executable(mdf_server
+  SOURCES main.cc
+  DEPS mdf_grpc_service absl::flags absl::flags_parse absl::flags_usage)
+target_compile_definitions(mdf_server PRIVATE
+  MDF_DEFAULT_MODEL_REPOSITORY="${PROJECT_SOURCE_DIR}/models")

@@ -1,0 +1,147 @@
+// mdf_server: serves an MDF model repository over gRPC (DESIGN.md §4).
+//
+//   mdf_server --model_repository=models --grpc_address=0.0.0.0:50051
+//
+// SIGTERM / SIGINT drain: health NOT_SERVING, new calls UNAVAILABLE, in-flight
+// calls finish within --drain_deadline_s, then exit 0.
+#include <csignal>
+#include <cstdlib>
+#include <string>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
+#include "absl/time/time.h"
+#include "common/logging.h"
+#include "server/mdf_server.h"
+
+#ifndef MDF_DEFAULT_MODEL_REPOSITORY
+#define MDF_DEFAULT_MODEL_REPOSITORY "models"
+#endif
+
+ABSL_FLAG(std::string, grpc_address, "0.0.0.0:50051",
+          "host:port for gRPC (MdfService, MdfAdmin, grpc.health.v1, "
+          "reflection); port 0 picks a free port (logged)");
+ABSL_FLAG(std::string, metrics_address, "0.0.0.0:9090",
+          "host:port for the Prometheus /metrics HTTP endpoint; empty "
+          "disables it");
+ABSL_FLAG(std::string, model_repository, MDF_DEFAULT_MODEL_REPOSITORY,
+          "model repository: <dir>/<name>/<version>/model.safetensors; the "
+          "highest version is served");
+ABSL_FLAG(std::string, model_name, "",
+          "model to serve (a directory of --model_repository); empty = the "
+          "only one there (the first by name if several)");
+ABSL_FLAG(int, max_batch_windows, 64,
+          "most engine windows in one batched forward pass (continuous "
+          "batching across all requests)");
+ABSL_FLAG(int, max_queue_wait_us, 0,
+          "when the engine is idle, wait this long (microseconds) for more "
+          "requests before the first forward pass");
+ABSL_FLAG(int, max_queue, 256,
+          "requests waiting for a batch slot before new ones are rejected "
+          "with RESOURCE_EXHAUSTED");
+ABSL_FLAG(int, threads, 2,
+          "worker threads for validation, point-cloud encoding/decoding and "
+          "response building");
+ABSL_FLAG(int, engine_threads, 1,
+          "engine threads, each running its own continuous batch");
+ABSL_FLAG(int, default_deadline_ms, 30000,
+          "deadline for calls that set none (ms); 0 = none");
+ABSL_FLAG(double, session_idle_timeout_s, 10.0,
+          "StreamControl sessions without a frame for this long are reaped "
+          "(a session may ask for its own)");
+ABSL_FLAG(int, max_message_bytes, 64 << 20,
+          "largest request/response message; bigger ones get "
+          "RESOURCE_EXHAUSTED");
+ABSL_FLAG(double, poll_interval_s, 0.0,
+          "rescan the repository for new versions this often (s); 0 = only "
+          "on MdfAdmin.ReloadModels");
+ABSL_FLAG(double, drain_deadline_s, 10.0,
+          "on SIGTERM, time allowed for in-flight calls to finish (s)");
+ABSL_FLAG(std::string, tls_cert, "",
+          "PEM server certificate chain; empty = plaintext");
+ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert");
+ABSL_FLAG(std::string, tls_client_ca, "",
+          "PEM CA bundle; when set, clients must present a certificate it "
+          "signed (mTLS)");
+ABSL_FLAG(std::string, auth_token, "",
+          "when set, every call needs 'authorization: Bearer <token>' "
+          "metadata (else UNAUTHENTICATED)");
+ABSL_FLAG(std::string, log_level, "info",
+          "trace, debug, info, warn, error, critical or off");
+
+namespace {
+
+volatile std::sig_atomic_t g_stop = 0;
+void OnSignal(int) { g_stop = 1; }
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "Serves a Multimodal Diffusion Forcing model over gRPC.\n"
+      "  mdf_server --model_repository=models [--model_name=peg_insert]\n"
+      "Health: grpc.health.v1 is SERVING once a model is loaded and warm. "
+      "SIGTERM drains and exits 0.");
+  absl::ParseCommandLine(argc, argv);
+  if (absl::Status s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level));
+      !s.ok()) {
+    spdlog::error("{}", s.ToString());
+    return 2;
+  }
+
+  mdf::serving::MdfServerOptions options;
+  options.grpc_address = absl::GetFlag(FLAGS_grpc_address);
+  options.metrics_address = absl::GetFlag(FLAGS_metrics_address);
+  options.models.repository = absl::GetFlag(FLAGS_model_repository);
+  options.models.model_name = absl::GetFlag(FLAGS_model_name);
+  options.models.poll_interval =
+      absl::Seconds(absl::GetFlag(FLAGS_poll_interval_s));
+  options.core.worker_threads = absl::GetFlag(FLAGS_threads);
+  options.core.scheduler.max_batch_windows =
+      absl::GetFlag(FLAGS_max_batch_windows);
+  options.core.scheduler.max_queue_wait =
+      absl::Microseconds(absl::GetFlag(FLAGS_max_queue_wait_us));
+  options.core.scheduler.max_queue = absl::GetFlag(FLAGS_max_queue);
+  options.core.scheduler.num_engine_threads =
+      absl::GetFlag(FLAGS_engine_threads);
+  options.service.default_deadline =
+      absl::Milliseconds(absl::GetFlag(FLAGS_default_deadline_ms));
+  options.service.session_idle_timeout =
+      absl::Seconds(absl::GetFlag(FLAGS_session_idle_timeout_s));
+  options.service.auth_token = absl::GetFlag(FLAGS_auth_token);
+  options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
+  options.tls_cert = absl::GetFlag(FLAGS_tls_cert);
+  options.tls_key = absl::GetFlag(FLAGS_tls_key);
+  options.tls_client_ca = absl::GetFlag(FLAGS_tls_client_ca);
+  if (options.core.scheduler.max_batch_windows < 1 ||
+      options.core.scheduler.max_queue < 0 || options.core.worker_threads < 1 ||
+      options.core.scheduler.num_engine_threads < 1) {
+    spdlog::error(
+        "--max_batch_windows, --threads and --engine_threads must "
+        "be >= 1 and --max_queue >= 0");
+    return 2;
+  }
+  if (options.tls_cert.empty() != options.tls_key.empty()) {
+    spdlog::error("--tls_cert and --tls_key go together");
+    return 2;
+  }
+
+  std::signal(SIGTERM, OnSignal);
+  std::signal(SIGINT, OnSignal);
+  mdf::serving::MdfServer server(options);
+  if (absl::Status s = server.Start(); !s.ok()) {
+    spdlog::error("cannot start: {}", s.ToString());
+    return 1;
+  }
+  // Machine-readable line for scripts and tests that start on port 0.
+  spdlog::info("listening grpc_port={} metrics_port={}", server.grpc_port(),
+               server.metrics_port());
+  while (!g_stop) absl::SleepFor(absl::Milliseconds(50));
+  spdlog::info("signal received; draining (deadline {} s)",
+               absl::GetFlag(FLAGS_drain_deadline_s));
+  server.Shutdown(absl::Now() +
+                  absl::Seconds(absl::GetFlag(FLAGS_drain_deadline_s)));
+  return 0;
+}

@@ -1,0 +1,90 @@
+// MdfServer: the whole serving process in one object — metrics, model
+// manager, serving core, sessions, the gRPC server (MdfService, MdfAdmin,
+// grpc.health.v1, reflection) and the /metrics HTTP endpoint. mdf_server's
+// main() is flags + Start + wait for SIGTERM + Shutdown; the integration
+// tests run the same object in-process on port 0.
+//
+// Health: grpc.health.v1 reports NOT_SERVING (overall "" and
+// "mdf.v1.MdfService") until a model is loaded and warmed, SERVING after, and
+// NOT_SERVING again from the start of Shutdown.
+//
+// Thread-safety: Start and Shutdown from one thread; accessors thread-safe.
+#ifndef MDF_SERVER_MDF_SERVER_H_
+#define MDF_SERVER_MDF_SERVER_H_
+
+#include <memory>
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/time/time.h"
+#include "grpcpp/server.h"
+#include "prometheus/exposer.h"
+#include "server/grpc_service.h"
+#include "server/metrics.h"
+#include "server/model_manager.h"
+#include "server/serving_core.h"
+#include "server/session.h"
+
+namespace mdf::serving {
+
+struct MdfServerOptions {
+  std::string grpc_address = "0.0.0.0:50051";
+  // host:port of the Prometheus endpoint; empty = no HTTP endpoint.
+  std::string metrics_address = "0.0.0.0:9090";
+  ModelManagerOptions models;
+  ServingCoreOptions core;
+  ServiceOptions service;
+  // gRPC callback threads are gRPC's; this bounds request/response size.
+  int max_message_bytes = 64 << 20;
+  // TLS: PEM files; empty cert = plaintext. A client CA turns on mTLS.
+  std::string tls_cert;
+  std::string tls_key;
+  std::string tls_client_ca;
+};
+
+class MdfServer {
+ public:
+  explicit MdfServer(MdfServerOptions options);
+  // Shuts down with a zero drain deadline if still running.
+  ~MdfServer();
+
+  MdfServer(const MdfServer&) = delete;
+  MdfServer& operator=(const MdfServer&) = delete;
+
+  // Binds the ports, starts serving (NOT_SERVING), loads the newest model
+  // and turns SERVING. A model that fails to load is not fatal: the server
+  // stays up NOT_SERVING and polling/ReloadModels may load one later. Errors:
+  // ports that cannot be bound, unreadable TLS files.
+  absl::Status Start();
+
+  // Drain: NOT_SERVING, new calls get UNAVAILABLE, in-flight calls finish
+  // (up to `deadline`), streams are ended, then the gRPC server stops.
+  void Shutdown(absl::Time deadline);
+
+  int grpc_port() const { return grpc_port_; }
+  int metrics_port() const { return metrics_port_; }
+  ModelManager& models() { return *manager_; }
+  ServingCore& core() { return *core_; }
+  ServerMetrics& metrics() { return *metrics_; }
+  SessionRegistry& sessions() { return *sessions_; }
+
+ private:
+  void SetServing(bool serving);
+
+  MdfServerOptions options_;
+  std::unique_ptr<ServerMetrics> metrics_;
+  std::unique_ptr<prometheus::Exposer> exposer_;
+  std::unique_ptr<ModelManager> manager_;
+  std::unique_ptr<ServingCore> core_;
+  std::unique_ptr<SessionRegistry> sessions_;
+  std::unique_ptr<MdfServiceImpl> service_;
+  std::unique_ptr<MdfAdminImpl> admin_;
+  std::unique_ptr<grpc::Server> server_;
+  int grpc_port_ = 0;
+  int metrics_port_ = 0;
+  bool shut_down_ = false;
+};
+
+}  // namespace mdf::serving
+
+#endif  // MDF_SERVER_MDF_SERVER_H_

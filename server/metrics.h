@@ -1,0 +1,106 @@
+// Prometheus metrics of the serving system (DESIGN.md §4, issue 5 item 8).
+//
+// One ServerMetrics per server, owning its prometheus::Registry. Every name
+// has the `mdf_` prefix and base units (seconds); latency histograms use
+// buckets from 1 ms to ~1 s. Label sets are bounded (rpc names, status codes,
+// load results); session and robot ids are never labels.
+//
+// Thread-safety: every method is thread-safe. Metric handles are created once
+// (prometheus-cpp's Family::Add is slow) and cached.
+#ifndef MDF_SERVER_METRICS_H_
+#define MDF_SERVER_METRICS_H_
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <utility>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/status.h"
+#include "absl/synchronization/mutex.h"
+#include "prometheus/counter.h"
+#include "prometheus/family.h"
+#include "prometheus/gauge.h"
+#include "prometheus/histogram.h"
+#include "prometheus/registry.h"
+
+namespace mdf::serving {
+
+// Bucket boundaries in seconds: 1 ms · 2^i, i = 0..10 (1 ms .. 1.024 s).
+prometheus::Histogram::BucketBoundaries LatencyBuckets();
+
+class ServerMetrics {
+ public:
+  ServerMetrics();
+
+  ServerMetrics(const ServerMetrics&) = delete;
+  ServerMetrics& operator=(const ServerMetrics&) = delete;
+
+  // The registry to expose (prometheus::Exposer::RegisterCollectable).
+  std::shared_ptr<prometheus::Registry> registry() const { return registry_; }
+
+  // mdf_request_duration_seconds{rpc,code}: server-side end-to-end duration
+  // of one RPC (for streams: of the whole session).
+  void ObserveRequest(const std::string& rpc, absl::StatusCode code,
+                      double seconds);
+  // mdf_queue_wait_seconds: submission to first forward pass.
+  void ObserveQueueWait(double seconds);
+  // mdf_forward_duration_seconds and mdf_batch_windows: one batched
+  // Model::PredictNoise call over `windows` windows from `jobs` jobs.
+  void ObserveForward(double seconds, int windows, int jobs);
+  // mdf_inflight_requests: requests admitted and not yet finished.
+  void AddInflight(double delta) { inflight_->Increment(delta); }
+  // mdf_queue_depth: jobs waiting for their first batch slot.
+  void SetQueueDepth(double value) { queue_depth_->Set(value); }
+  // mdf_stream_sessions: open StreamControl sessions.
+  void AddSessions(double delta) { sessions_->Increment(delta); }
+  // mdf_chunks_total / mdf_late_chunks_total / mdf_frames_skipped_total.
+  void CountChunk(bool late) {
+    chunks_->Increment();
+    if (late) late_chunks_->Increment();
+  }
+  void CountFramesSkipped(uint64_t n) {
+    frames_skipped_->Increment(static_cast<double>(n));
+  }
+  // mdf_sessions_reaped_total{reason="idle"|"disconnect"|"closed"}.
+  void CountSessionEnd(const std::string& reason);
+  // mdf_model_load_total{model,result="success"|"failure"} and
+  // mdf_model_load_failing{model} (1 while the newest version fails to load).
+  void CountModelLoad(const std::string& model, bool success);
+  // mdf_model_info{model,version,checksum} = 1 for the served version only.
+  void SetServedModel(const std::string& model, int64_t version,
+                      const std::string& checksum);
+
+ private:
+  prometheus::Counter& LoadCounter(const std::string& model, bool success)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+
+  std::shared_ptr<prometheus::Registry> registry_;
+  prometheus::Family<prometheus::Histogram>* request_duration_;
+  prometheus::Histogram* queue_wait_;
+  prometheus::Histogram* forward_duration_;
+  prometheus::Histogram* batch_windows_;
+  prometheus::Histogram* batch_jobs_;
+  prometheus::Gauge* inflight_;
+  prometheus::Gauge* queue_depth_;
+  prometheus::Gauge* sessions_;
+  prometheus::Counter* chunks_;
+  prometheus::Counter* late_chunks_;
+  prometheus::Counter* frames_skipped_;
+  prometheus::Family<prometheus::Counter>* session_ends_;
+  prometheus::Family<prometheus::Counter>* model_loads_;
+  prometheus::Family<prometheus::Gauge>* model_load_failing_;
+  prometheus::Family<prometheus::Gauge>* model_info_;
+
+  absl::Mutex mu_;
+  std::map<std::pair<std::string, int>, prometheus::Histogram*> request_cache_
+      ABSL_GUARDED_BY(mu_);
+  std::map<std::string, prometheus::Counter*> session_end_cache_
+      ABSL_GUARDED_BY(mu_);
+  prometheus::Gauge* served_info_ ABSL_GUARDED_BY(mu_) = nullptr;
+};
+
+}  // namespace mdf::serving
+
+#endif  // MDF_SERVER_METRICS_H_

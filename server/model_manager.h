@@ -1,0 +1,111 @@
+// ModelManager: decides which model version is served (tf-serving's
+// source/loader/manager split, STYLE.md §1, in one small class).
+//
+// It scans `<repository>/<name>/<version>/model.safetensors`, loads the
+// highest version, warms it up (one small DDIM sample and, for point-cloud
+// modalities, one encode) and publishes it. Reload() — called by the admin
+// RPC and, with a poll interval, by a background thread — loads and warms a
+// newer version beside the served one and swaps the shared_ptr atomically:
+// requests already running keep the version they started on. A version that
+// fails to load leaves the old one serving; the reason is logged, kept in
+// status().last_error and exported as mdf_model_load_failing.
+//
+// Thread-safety: all methods are thread-safe; loads are serialized.
+#ifndef MDF_SERVER_MODEL_MANAGER_H_
+#define MDF_SERVER_MODEL_MANAGER_H_
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <thread>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/synchronization/notification.h"
+#include "absl/time/time.h"
+#include "mdf/v1/admin.pb.h"
+#include "server/metrics.h"
+#include "server/served_model.h"
+
+namespace mdf::serving {
+
+struct ModelManagerOptions {
+  std::string repository;  // Directory holding <name>/<version>/.
+  // Model to serve; empty = the only model in the repository (the first by
+  // name if there are several).
+  std::string model_name;
+  // Repository rescan period; zero = no polling (explicit Reload only).
+  absl::Duration poll_interval = absl::ZeroDuration();
+  // Called after each successful swap (from the loading thread).
+  std::function<void(const ServedModel&)> on_swap;
+};
+
+class ModelManager {
+ public:
+  // `metrics` may be null; otherwise it must outlive the manager. Does not
+  // load anything yet.
+  ModelManager(ModelManagerOptions options, ServerMetrics* metrics);
+  // Stops polling.
+  ~ModelManager();
+
+  ModelManager(const ModelManager&) = delete;
+  ModelManager& operator=(const ModelManager&) = delete;
+
+  // Scans the repository and serves the highest version that loads (trying
+  // lower ones if the highest fails). NOT_FOUND if the repository or model is
+  // missing, or the error of the last version tried if none loads.
+  absl::Status LoadInitial();
+
+  // Loads the newest version if it is newer than the served one (or nothing
+  // is served) and swaps it in. OK when nothing newer exists; the load error
+  // otherwise (the old version keeps serving). With `retry_failed` false
+  // (polling), a version whose load already failed is not retried until its
+  // file changes.
+  absl::Status Reload(bool retry_failed = true);
+
+  // Starts the poll thread (no-op without a poll interval). Idempotent.
+  void StartPolling();
+  void StopPolling();
+
+  // The served version, or null before the first successful load.
+  std::shared_ptr<const ServedModel> current() const;
+
+  // Serving version, last attempt and its error (admin ListModels).
+  mdf::v1::ModelStatus status() const;
+  const std::string& model_name() const { return name_; }
+
+ private:
+  absl::Status LoadVersion(int64_t version, const std::string& path)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(load_mu_);
+  absl::Status ResolveName() ABSL_EXCLUSIVE_LOCKS_REQUIRED(load_mu_);
+  void PollLoop();
+
+  const ModelManagerOptions options_;
+  ServerMetrics* const metrics_;
+
+  absl::Mutex load_mu_;  // Serializes loads; held for the whole load.
+  std::string name_ ABSL_GUARDED_BY(load_mu_);
+  std::string failed_path_ ABSL_GUARDED_BY(load_mu_);
+  int64_t failed_mtime_ ABSL_GUARDED_BY(load_mu_) = 0;
+
+  mutable absl::Mutex mu_;  // Guards the published state below.
+  std::shared_ptr<const ServedModel> current_ ABSL_GUARDED_BY(mu_);
+  int64_t last_attempted_version_ ABSL_GUARDED_BY(mu_) = 0;
+  std::string last_error_ ABSL_GUARDED_BY(mu_);
+
+  absl::Mutex poll_mu_;
+  bool stop_polling_ ABSL_GUARDED_BY(poll_mu_) = false;
+  std::thread poll_thread_;
+};
+
+// Runs one tiny DDIM sample (and a point-cloud encode per cloud modality) on
+// `model`, so the first request does not pay first-touch costs; fails if the
+// model cannot produce finite output.
+absl::Status WarmUp(const Model& model);
+
+}  // namespace mdf::serving
+
+#endif  // MDF_SERVER_MODEL_MANAGER_H_

@@ -1,0 +1,139 @@
+// Request builders: proto requests → engine job specs, and finished jobs →
+// proto responses (DESIGN.md §1 "Inference = choosing K", model/ARCHITECTURE.md
+// conventions). All validation happens here, before any engine work:
+// INVALID_ARGUMENT with a message naming the field and the expected value
+// ("history[2].wrench: expected 6 values, got 5"), RESOURCE_EXHAUSTED for
+// requests that would need more than kMaxWindowsPerRequest engine windows.
+//
+// Window layout: t = 0..h-1 are the request's frames (oldest first), t =
+// h..T-1 the future. Token t's action cell is the action executed in the
+// control period ending at frame t, so a chunk's actions[i] is the action
+// cell of t = h + i.
+//
+// Thread-safety: free functions and a value type; point-cloud encoding and
+// decoding run the engine on the calling thread (call them off gRPC threads).
+#ifndef MDF_SERVER_REQUEST_BUILDER_H_
+#define MDF_SERVER_REQUEST_BUILDER_H_
+
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "mdf/v1/service.pb.h"
+#include "model/anomaly_job.h"
+#include "model/sampling_job.h"
+#include "server/served_model.h"
+
+namespace mdf::serving {
+
+// Largest engine batch one request may ask for (anomaly sweeps grow as
+// T·M·levels·draws).
+inline constexpr int kMaxWindowsPerRequest = 4096;
+// Largest anomaly num_draws accepted.
+inline constexpr int kMaxAnomalyDraws = 64;
+
+// One frame's cells, validated, encoded (point clouds through the frozen
+// encoder, once) and normalized: the MDF features of one token.
+struct EncodedFrame {
+  // Per modality (model order): normalized feature [feature_dim], or empty
+  // when the frame does not observe that modality.
+  std::vector<std::vector<float>> features;
+  int64_t timestamp_ns = 0;
+  uint64_t frame_seq = 0;
+
+  bool observed(int m) const { return !features[m].empty(); }
+};
+
+// Which modalities a frame may carry.
+struct FrameRules {
+  // Per modality: dropped without validation (EstimateState's pcd_full).
+  std::vector<bool> ignored;
+  // Per modality: must not be present (a session's absent sensors).
+  std::vector<bool> forbidden;
+  // Reject frames that observe nothing.
+  bool require_nonempty = true;
+};
+
+// Validates and encodes `frame`; `field` names it in errors ("history[3]").
+absl::StatusOr<EncodedFrame> EncodeFrame(const Model& model,
+                                         const mdf::v1::Frame& frame,
+                                         const std::string& field,
+                                         const FrameRules& rules);
+
+// NOT_FOUND unless `spec` selects `served` (empty name / version 0 = any).
+absl::Status CheckModelSpec(const ServedModel& served,
+                            const mdf::v1::ModelSpec& spec);
+
+// Steps, eta and seed with defaults applied; INVALID_ARGUMENT naming
+// "<field>.steps" / "<field>.eta" when out of range.
+struct ResolvedSampling {
+  int steps = 0;
+  float eta = 0.0f;
+  uint64_t seed = 0;
+};
+absl::StatusOr<ResolvedSampling> ResolveSampling(
+    const Model& model, const mdf::v1::SamplingOptions& options,
+    const std::string& field);
+
+// Policy / world-action window from encoded history frames (SampleActions
+// and StreamControl). `absent` marks modalities the robot never has.
+struct PolicyWindow {
+  int history = 0;
+  int horizon = 0;
+  mdf::v1::SampleMode mode = mdf::v1::SAMPLE_MODE_POLICY;
+  bool state_estimate = false;
+};
+absl::StatusOr<SampleSpec> BuildPolicySpec(const Model& model,
+                                           std::span<const EncodedFrame> frames,
+                                           const PolicyWindow& window,
+                                           const ResolvedSampling& sampling);
+
+// ---- Per-RPC builders (validate + encode + spec) --------------------------
+
+absl::StatusOr<SampleSpec> BuildSampleActions(
+    const ServedModel& served, const mdf::v1::SampleActionsRequest& request);
+absl::StatusOr<SampleSpec> BuildPredictFuture(
+    const ServedModel& served, const mdf::v1::PredictFutureRequest& request);
+absl::StatusOr<SampleSpec> BuildEstimateState(
+    const ServedModel& served, const mdf::v1::EstimateStateRequest& request);
+absl::StatusOr<SampleSpec> BuildSample(const ServedModel& served,
+                                       const mdf::v1::SampleRequest& request);
+absl::StatusOr<AnomalySpec> BuildScoreAnomaly(
+    const ServedModel& served, const mdf::v1::ScoreAnomalyRequest& request);
+
+// ---- Responses from finished jobs ------------------------------------------
+// `spec` is what the builder returned, `result` the job's [T, D] result.
+// Values are denormalized (raw units; point clouds as encoder latents,
+// decoded on request with the request's DDIM steps and seed).
+
+// The H actions of a policy window: action cells of t = h..T-1, raw units.
+absl::Status FillActions(
+    const Model& model, int history, int horizon, std::span<const float> result,
+    google::protobuf::RepeatedPtrField<mdf::v1::Vector>* actions);
+
+absl::Status FillSampleActionsResponse(
+    const ServedModel& served, const mdf::v1::SampleActionsRequest& request,
+    const SampleSpec& spec, std::span<const float> result,
+    mdf::v1::SampleActionsResponse* response);
+absl::Status FillPredictFutureResponse(
+    const ServedModel& served, const mdf::v1::PredictFutureRequest& request,
+    const SampleSpec& spec, std::span<const float> result,
+    mdf::v1::PredictFutureResponse* response);
+absl::Status FillEstimateStateResponse(
+    const ServedModel& served, const mdf::v1::EstimateStateRequest& request,
+    const SampleSpec& spec, std::span<const float> result,
+    mdf::v1::EstimateStateResponse* response);
+absl::Status FillSampleResponse(const ServedModel& served,
+                                const mdf::v1::SampleRequest& request,
+                                const SampleSpec& spec,
+                                std::span<const float> result,
+                                mdf::v1::SampleResponse* response);
+void FillScoreAnomalyResponse(const ServedModel& served,
+                              const AnomalyResult& result,
+                              mdf::v1::ScoreAnomalyResponse* response);
+
+}  // namespace mdf::serving
+
+#endif  // MDF_SERVER_REQUEST_BUILDER_H_

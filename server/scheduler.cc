@@ -1,0 +1,265 @@
+#include "server/scheduler.h"
+
+#include <algorithm>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "common/logging.h"
+
+namespace mdf::serving {
+
+struct Scheduler::Entry {
+  std::shared_ptr<const Model> model;
+  std::shared_ptr<EngineJob> job;
+  JobControl control;
+  JobCallback done;
+  absl::Time submitted;
+  absl::Time first_forward = absl::InfinitePast();
+  int forwards = 0;
+};
+
+Scheduler::Scheduler(SchedulerOptions options, ServerMetrics* metrics)
+    : options_(options), metrics_(metrics) {
+  const int n = std::max(1, options_.num_engine_threads);
+  threads_.reserve(n);
+  for (int i = 0; i < n; ++i) threads_.emplace_back([this] { EngineLoop(); });
+}
+
+Scheduler::~Scheduler() {
+  {
+    absl::MutexLock lock(&mu_);
+    accepting_ = false;
+    stopping_ = true;
+  }
+  for (std::thread& thread : threads_) thread.join();
+  // Engine threads fail their own active jobs on the way out; what is still
+  // queued never started.
+  std::deque<std::unique_ptr<Entry>> left;
+  {
+    absl::MutexLock lock(&mu_);
+    left.swap(queue_);
+  }
+  for (std::unique_ptr<Entry>& entry : left) {
+    Finish(std::move(entry),
+           absl::UnavailableError("server is shutting down; retry"));
+  }
+}
+
+absl::Status Scheduler::Submit(std::shared_ptr<const Model> model,
+                               std::shared_ptr<EngineJob> job,
+                               JobControl control, JobCallback done) {
+  if (model == nullptr || job == nullptr || job->done()) {
+    return absl::InvalidArgumentError(
+        "Submit needs a model and a job that is not done");
+  }
+  auto entry = std::make_unique<Entry>();
+  entry->model = std::move(model);
+  entry->job = std::move(job);
+  entry->control = std::move(control);
+  entry->done = std::move(done);
+  entry->submitted = absl::Now();
+  absl::MutexLock lock(&mu_);
+  if (!accepting_) {
+    return absl::UnavailableError("server is draining; retry elsewhere");
+  }
+  if (static_cast<int>(queue_.size()) >= options_.max_queue) {
+    return absl::ResourceExhaustedError(
+        absl::StrCat("server queue is full (", options_.max_queue,
+                     " requests waiting, --max_queue); retry later"));
+  }
+  queue_.push_back(std::move(entry));
+  ++in_flight_;
+  if (metrics_ != nullptr) {
+    metrics_->SetQueueDepth(static_cast<double>(queue_.size()));
+    metrics_->AddInflight(1);
+  }
+  return absl::OkStatus();
+}
+
+bool Scheduler::Drain(absl::Time deadline) {
+  absl::MutexLock lock(&mu_);
+  accepting_ = false;
+  return mu_.AwaitWithDeadline(absl::Condition(this, &Scheduler::IsIdle),
+                               deadline);
+}
+
+int Scheduler::in_flight() const {
+  absl::MutexLock lock(&mu_);
+  return in_flight_;
+}
+
+int64_t Scheduler::forward_passes() const {
+  absl::MutexLock lock(&mu_);
+  return forward_passes_;
+}
+
+bool Scheduler::HasWork() const { return stopping_ || !queue_.empty(); }
+bool Scheduler::IsIdle() const { return in_flight_ == 0; }
+
+void Scheduler::Finish(std::unique_ptr<Entry> entry, absl::Status status) {
+  JobTiming timing;
+  const absl::Time now = absl::Now();
+  if (entry->forwards > 0) {
+    timing.queue_seconds =
+        absl::ToDoubleSeconds(entry->first_forward - entry->submitted);
+    timing.compute_seconds = absl::ToDoubleSeconds(now - entry->first_forward);
+  } else {
+    timing.queue_seconds = absl::ToDoubleSeconds(now - entry->submitted);
+  }
+  timing.forwards = entry->forwards;
+  // The job is released before the count drops, so a drained scheduler holds
+  // no job or model references.
+  JobCallback done = std::move(entry->done);
+  entry.reset();
+  std::move(done)(std::move(status), timing);
+  absl::MutexLock lock(&mu_);
+  --in_flight_;
+  if (metrics_ != nullptr) metrics_->AddInflight(-1);
+}
+
+namespace {
+
+int WindowCount(const EngineJob& job) {
+  return static_cast<int>(job.PendingWindows().size());
+}
+
+}  // namespace
+
+void Scheduler::EngineLoop() {
+  std::vector<std::unique_ptr<Entry>> active;
+  ForwardWorkspace workspace;
+  std::vector<float> eps_storage;
+  std::vector<WindowRef> windows;
+  std::vector<float*> eps;
+  std::vector<size_t> eps_offsets;
+  std::vector<const float*> job_eps;
+
+  while (true) {
+    // 1. Admit queued jobs while the batch has room.
+    {
+      absl::MutexLock lock(&mu_);
+      if (active.empty()) {
+        mu_.Await(absl::Condition(this, &Scheduler::HasWork));
+        if (stopping_) break;
+        if (options_.max_queue_wait > absl::ZeroDuration()) {
+          // Idle engine: give a burst a moment to gather into one batch.
+          const absl::Time until =
+              queue_.front()->submitted + options_.max_queue_wait;
+          auto full = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+            int w = 0;
+            for (const auto& e : queue_) w += WindowCount(*e->job);
+            return stopping_ || w >= options_.max_batch_windows;
+          };
+          mu_.AwaitWithDeadline(absl::Condition(&full), until);
+          if (stopping_) break;
+        }
+      } else if (stopping_) {
+        break;
+      }
+      int batch_windows = 0;
+      for (const auto& e : active) batch_windows += WindowCount(*e->job);
+      while (!queue_.empty()) {
+        const int w = WindowCount(*queue_.front()->job);
+        if (!active.empty() && batch_windows + w > options_.max_batch_windows) {
+          break;
+        }
+        batch_windows += w;
+        active.push_back(std::move(queue_.front()));
+        queue_.pop_front();
+      }
+      if (metrics_ != nullptr) {
+        metrics_->SetQueueDepth(static_cast<double>(queue_.size()));
+      }
+    }
+
+    // 2. Drop expired and cancelled work between steps.
+    const absl::Time now = absl::Now();
+    for (auto& entry : active) {
+      if (entry->control.is_cancelled && entry->control.is_cancelled()) {
+        Finish(std::move(entry), absl::CancelledError("request cancelled"));
+      } else if (now >= entry->control.deadline) {
+        Finish(std::move(entry),
+               absl::DeadlineExceededError(absl::StrCat(
+                   "deadline exceeded after ", entry->forwards,
+                   " denoising steps; ", entry->job->remaining_steps(),
+                   " steps were left")));
+      }
+    }
+    std::erase(active, nullptr);
+    if (active.empty()) continue;
+
+    // 3. One batched forward per distinct model (two only during a swap).
+    std::vector<const Model*> models;
+    for (const auto& e : active) {
+      if (std::find(models.begin(), models.end(), e->model.get()) ==
+          models.end()) {
+        models.push_back(e->model.get());
+      }
+    }
+    for (const Model* model : models) {
+      const int d = model->config().feature_dim();
+      windows.clear();
+      eps_offsets.clear();
+      size_t total = 0;
+      int jobs = 0;
+      for (const auto& e : active) {
+        if (e == nullptr || e->model.get() != model) continue;
+        ++jobs;
+        for (const WindowRef& w : e->job->PendingWindows()) {
+          windows.push_back(w);
+          eps_offsets.push_back(total);
+          total += static_cast<size_t>(w.num_timesteps) * d;
+        }
+      }
+      if (eps_storage.size() < total) eps_storage.resize(total);
+      eps.resize(windows.size());
+      for (size_t i = 0; i < windows.size(); ++i) {
+        eps[i] = eps_storage.data() + eps_offsets[i];
+      }
+      const absl::Time start = absl::Now();
+      const absl::Status status = model->PredictNoise(windows, eps, &workspace);
+      const absl::Time end = absl::Now();
+      {
+        absl::MutexLock lock(&mu_);
+        ++forward_passes_;
+      }
+      if (metrics_ != nullptr) {
+        metrics_->ObserveForward(absl::ToDoubleSeconds(end - start),
+                                 static_cast<int>(windows.size()), jobs);
+      }
+      // 4. Hand each job its slice of ε̂, in window order.
+      size_t next = 0;
+      for (auto& e : active) {
+        if (e == nullptr || e->model.get() != model) continue;
+        const size_t n = e->job->PendingWindows().size();
+        if (!status.ok()) {
+          spdlog::error("forward pass failed: {}", status.ToString());
+          Finish(std::move(e),
+                 absl::InternalError(absl::StrCat("engine forward failed: ",
+                                                  status.message())));
+          next += n;
+          continue;
+        }
+        if (e->forwards++ == 0) {
+          e->first_forward = start;
+          if (metrics_ != nullptr) {
+            metrics_->ObserveQueueWait(
+                absl::ToDoubleSeconds(start - e->submitted));
+          }
+        }
+        job_eps.assign(eps.begin() + next, eps.begin() + next + n);
+        next += n;
+        e->job->Advance(job_eps);
+        if (e->job->done()) Finish(std::move(e), absl::OkStatus());
+      }
+    }
+    std::erase(active, nullptr);
+  }
+
+  for (auto& entry : active) {
+    Finish(std::move(entry),
+           absl::UnavailableError("server is shutting down; retry"));
+  }
+}
+
+}  // namespace mdf::serving

@@ -1,0 +1,276 @@
+#include "sim_client/closed_loop.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "common/logging.h"
+#include "common/status_macros.h"
+
+namespace mdf::sim {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Seconds(Clock::duration d) {
+  return std::chrono::duration<double>(d).count();
+}
+
+void PackCloud(const pointcloud::PointMatrix& points,
+               mdf::v1::PointCloud* out) {
+  out->set_num_points(static_cast<uint32_t>(points.rows()));
+  out->set_frame_id("base");
+  std::string* bytes = out->mutable_xyz();
+  bytes->resize(static_cast<size_t>(points.size()) * sizeof(float));
+  // PointMatrix is row-major N×3 float: exactly the wire layout (x86 is LE).
+  std::memcpy(bytes->data(), points.data(), bytes->size());
+}
+
+pointcloud::PointMatrix Corrupt(const pointcloud::PointMatrix& in,
+                                const CloudCorruption& c,
+                                std::mt19937_64& rng) {
+  pointcloud::PointMatrix out = in;
+  const int n = static_cast<int>(in.rows());
+  if (c.dropout > 0.0 && n > 1) {
+    std::bernoulli_distribution drop(std::clamp(c.dropout, 0.0, 0.99));
+    std::vector<int> kept;
+    std::vector<int> dropped;
+    for (int i = 0; i < n; ++i) (drop(rng) ? dropped : kept).push_back(i);
+    if (kept.empty()) kept.push_back(0);
+    std::uniform_int_distribution<size_t> pick(0, kept.size() - 1);
+    for (int i : dropped) out.row(i) = in.row(kept[pick(rng)]);
+  }
+  if (c.jitter_m > 0.0) {
+    std::normal_distribution<float> jitter(0.0f,
+                                           static_cast<float>(c.jitter_m));
+    for (int i = 0; i < n; ++i) {
+      for (int k = 0; k < 3; ++k) out(i, k) += jitter(rng);
+    }
+  }
+  if (c.translate_m > 0.0) {
+    std::uniform_real_distribution<float> shift(
+        -static_cast<float>(c.translate_m), static_cast<float>(c.translate_m));
+    const Eigen::RowVector3f offset(shift(rng), shift(rng), shift(rng));
+    out.rowwise() += offset;
+  }
+  return out;
+}
+
+double Percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const double pos = q * static_cast<double>(v.size() - 1);
+  const size_t lo = static_cast<size_t>(std::floor(pos));
+  const size_t hi = std::min(lo + 1, v.size() - 1);
+  return v[lo] + (pos - static_cast<double>(lo)) * (v[hi] - v[lo]);
+}
+
+}  // namespace
+
+mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
+                       int64_t timestamp_ns, uint64_t frame_seq,
+                       const CloudCorruption& corruption,
+                       std::mt19937_64& rng) {
+  mdf::v1::Frame frame;
+  frame.set_timestamp_ns(timestamp_ns);
+  frame.set_frame_seq(frame_seq);
+  if (obs.pcd_partial_valid) {
+    const bool corrupt = corruption.translate_m > 0.0 ||
+                         corruption.jitter_m > 0.0 || corruption.dropout > 0.0;
+    PackCloud(
+        corrupt ? Corrupt(obs.pcd_partial, corruption, rng) : obs.pcd_partial,
+        frame.mutable_pcd_partial());
+  }
+  mdf::v1::Wrench* w = frame.mutable_wrench();
+  w->set_fx(static_cast<float>(obs.wrench[0]));
+  w->set_fy(static_cast<float>(obs.wrench[1]));
+  w->set_fz(static_cast<float>(obs.wrench[2]));
+  w->set_tx(static_cast<float>(obs.wrench[3]));
+  w->set_ty(static_cast<float>(obs.wrench[4]));
+  w->set_tz(static_cast<float>(obs.wrench[5]));
+  w->set_frame_id("ft_sensor");
+  for (int i = 0; i < obs.proprio.size(); ++i) {
+    frame.mutable_proprio()->add_values(static_cast<float>(obs.proprio[i]));
+  }
+  if (last_action != nullptr) {
+    for (int i = 0; i < 6; ++i) {
+      frame.mutable_action()->add_values(static_cast<float>((*last_action)[i]));
+    }
+  }
+  frame.set_reward(static_cast<float>(obs.reward));
+  return frame;
+}
+
+ClosedLoopRunner::ClosedLoopRunner(client::MdfClient* client,
+                                   ClosedLoopOptions options,
+                                   CellConfig cell_config)
+    : client_(client),
+      options_(std::move(options)),
+      cell_config_(std::move(cell_config)) {}
+
+absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
+  if (options_.execute_actions < 1) {
+    return absl::InvalidArgumentError("execute_actions must be >= 1");
+  }
+  MDF_ASSIGN_OR_RETURN(std::unique_ptr<Cell> cell, Cell::Create(cell_config_));
+  MDF_RETURN_IF_ERROR(cell->Reset(seed));
+  MDF_ASSIGN_OR_RETURN(std::unique_ptr<client::ControlStream> stream,
+                       client_->OpenControlStream(options_.session));
+
+  EpisodeResult result;
+  result.seed = seed;
+  std::mt19937_64 rng(seed ^ 0x9E3779B97F4A7C15ull);
+  const auto wall_start = Clock::now();
+  const int64_t period_ns =
+      static_cast<int64_t>(std::llround(1e9 / cell_config_.policy_hz));
+  uint64_t frame_seq = 0;
+  bool have_action = false;
+  Vector6d last_action = Vector6d::Zero();
+
+  while (!cell->done()) {
+    MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
+    const uint64_t decision_seq = ++frame_seq;
+    // Timestamps are simulated time, so observation age is in sim time.
+    const mdf::v1::Frame frame =
+        ToFrame(obs, have_action ? &last_action : nullptr,
+                static_cast<int64_t>(cell->step_count()) * period_ns,
+                decision_seq, options_.corruption, rng);
+    const auto sent = Clock::now();
+    if (!stream->Send(frame)) break;
+
+    // Chunks for earlier (intermediate) frames may still arrive first.
+    mdf::v1::ActionChunk chunk;
+    bool got = false;
+    for (int i = 0; i < options_.max_wait_chunks; ++i) {
+      absl::StatusOr<mdf::v1::ActionChunk> next = stream->Read();
+      if (!next.ok()) break;
+      ++result.chunks_received;
+      result.frames_skipped += next->frames_skipped();
+      if (next->observation_frame_seq() == decision_seq) {
+        chunk = *std::move(next);
+        got = true;
+        break;
+      }
+    }
+    if (!got) {
+      const absl::Status closed = stream->Close();
+      return closed.ok() ? absl::InternalError(absl::StrCat(
+                               "stream ended before the chunk for frame ",
+                               decision_seq))
+                         : closed;
+    }
+    result.chunk_latency_s.push_back(Seconds(Clock::now() - sent));
+    result.model_name = chunk.model().name();
+    result.model_version = chunk.model().version();
+
+    const int n = std::min<int>(options_.execute_actions, chunk.actions_size());
+    for (int i = 0; i < n && !cell->done(); ++i) {
+      const auto& values = chunk.actions(i).values();
+      if (values.size() != 6) {
+        return absl::InternalError(absl::StrCat(
+            "chunk action has ", values.size(), " values, expected 6"));
+      }
+      Vector6d action;
+      for (int k = 0; k < 6; ++k) action[k] = values[k];
+      MDF_RETURN_IF_ERROR(cell->Step(action));
+      last_action = cell->last_action();  // as executed (clipped)
+      have_action = true;
+      if (i + 1 < n && !cell->done()) {
+        // Intermediate frame: keeps the server's history window complete.
+        MDF_ASSIGN_OR_RETURN(const Observation mid, cell->Observe());
+        if (!stream->Send(
+                ToFrame(mid, &last_action,
+                        static_cast<int64_t>(cell->step_count()) * period_ns,
+                        ++frame_seq, options_.corruption, rng))) {
+          break;
+        }
+      }
+    }
+  }
+  stream->Cancel();  // Ends the session now; the server reaps it.
+  result.success = cell->success();
+  result.steps = cell->step_count();
+  result.sim_seconds = cell->step_count() / cell_config_.policy_hz;
+  result.wall_seconds = Seconds(Clock::now() - wall_start);
+  return result;
+}
+
+Summary Summarize(const std::vector<EpisodeResult>& results) {
+  Summary s;
+  s.episodes = static_cast<int>(results.size());
+  std::vector<double> latencies;
+  double insertion = 0.0;
+  for (const EpisodeResult& r : results) {
+    if (r.success) {
+      ++s.successes;
+      insertion += r.sim_seconds;
+    }
+    latencies.insert(latencies.end(), r.chunk_latency_s.begin(),
+                     r.chunk_latency_s.end());
+  }
+  if (s.episodes > 0) {
+    // Wilson score interval, z = 1.96 (Wilson 1927).
+    const double n = s.episodes;
+    const double p = s.successes / n;
+    const double z = 1.96;
+    const double denom = 1.0 + z * z / n;
+    const double centre = (p + z * z / (2 * n)) / denom;
+    const double half =
+        z * std::sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom;
+    s.success_rate = p;
+    s.ci95_low = std::max(0.0, centre - half);
+    s.ci95_high = std::min(1.0, centre + half);
+  }
+  if (s.successes > 0) s.mean_insertion_s = insertion / s.successes;
+  s.latency_p50_s = Percentile(latencies, 0.50);
+  s.latency_p99_s = Percentile(latencies, 0.99);
+  s.latency_max_s = Percentile(latencies, 1.0);
+  return s;
+}
+
+nlohmann::json ReportJson(const ClosedLoopOptions& options,
+                          const std::vector<EpisodeResult>& results,
+                          const Summary& summary) {
+  nlohmann::json episodes = nlohmann::json::array();
+  for (const EpisodeResult& r : results) {
+    episodes.push_back({{"seed", r.seed},
+                        {"success", r.success},
+                        {"steps", r.steps},
+                        {"sim_seconds", r.sim_seconds},
+                        {"wall_seconds", r.wall_seconds},
+                        {"chunks", r.chunks_received},
+                        {"frames_skipped", r.frames_skipped},
+                        {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
+                        {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
+                        {"model", r.model_name},
+                        {"model_version", r.model_version}});
+  }
+  const auto& so = options.session;
+  std::vector<std::string> absent(so.absent_modalities().begin(),
+                                  so.absent_modalities().end());
+  return {{"options",
+           {{"history", so.history()},
+            {"horizon", so.horizon()},
+            {"mode", mdf::v1::SampleMode_Name(so.mode())},
+            {"steps", so.sampling().steps()},
+            {"absent_modalities", absent},
+            {"execute_actions", options.execute_actions},
+            {"pcd_translate_m", options.corruption.translate_m},
+            {"pcd_jitter_m", options.corruption.jitter_m},
+            {"pcd_dropout", options.corruption.dropout}}},
+          {"summary",
+           {{"episodes", summary.episodes},
+            {"successes", summary.successes},
+            {"success_rate", summary.success_rate},
+            {"ci95", {summary.ci95_low, summary.ci95_high}},
+            {"mean_insertion_s", summary.mean_insertion_s},
+            {"chunk_latency_p50_s", summary.latency_p50_s},
+            {"chunk_latency_p99_s", summary.latency_p99_s},
+            {"chunk_latency_max_s", summary.latency_max_s}}},
+          {"episodes", episodes}};
+}
+
+}  // namespace mdf::sim

@@ -1,0 +1,126 @@
+// mdf_sim_client: runs simulated peg-insertion episodes against an MDF server
+// over StreamControl and reports success and chunk latency.
+//
+//   mdf_sim_client --server=127.0.0.1:50051 --episodes=10 --seed=1000
+//                  --report=report.json
+#include <cstdio>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_split.h"
+#include "absl/time/time.h"
+#include "client/mdf_client.h"
+#include "common/logging.h"
+#include "sim_client/closed_loop.h"
+
+ABSL_FLAG(std::string, server, "127.0.0.1:50051", "MDF server host:port");
+ABSL_FLAG(int, episodes, 10, "episodes to run");
+ABSL_FLAG(uint64_t, seed, 1000,
+          "seed of the first episode; episode i uses seed + i (training "
+          "demonstrations use seeds below 1000 by convention)");
+ABSL_FLAG(int, history, 2, "history frames per chunk (h)");
+ABSL_FLAG(int, horizon, 8, "actions per chunk (H); h + H <= the model's t_max");
+ABSL_FLAG(int, execute, 4, "actions executed per chunk (receding horizon)");
+ABSL_FLAG(int, steps, 0, "DDIM steps; 0 = the model's default");
+ABSL_FLAG(double, eta, 0.0, "DDIM eta");
+ABSL_FLAG(std::string, mode, "policy", "policy or world_action");
+ABSL_FLAG(std::string, absent, "",
+          "comma-separated modalities the robot lacks (e.g. wrench)");
+ABSL_FLAG(double, pcd_translate_m, 0.0,
+          "per-frame random translation of the partial cloud, uniform in "
+          "[-x, x] m per axis");
+ABSL_FLAG(double, pcd_jitter_m, 0.0, "per-point Gaussian noise std (m)");
+ABSL_FLAG(double, pcd_dropout, 0.0, "fraction of points dropped (0..1)");
+ABSL_FLAG(double, timeout_s, 10.0, "per-call deadline (s)");
+ABSL_FLAG(std::string, report, "", "write a JSON report here");
+ABSL_FLAG(std::string, log_level, "info", "spdlog level");
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "Runs simulated KUKA iiwa peg-insertion episodes against an MDF server "
+      "over StreamControl; prints per-episode results, success rate with a "
+      "95% CI and chunk latency.");
+  absl::ParseCommandLine(argc, argv);
+  if (absl::Status s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level));
+      !s.ok()) {
+    std::fprintf(stderr, "%s\n", std::string(s.message()).c_str());
+    return 2;
+  }
+
+  mdf::client::ClientOptions client_options;
+  client_options.target = absl::GetFlag(FLAGS_server);
+  client_options.timeout = absl::Seconds(absl::GetFlag(FLAGS_timeout_s));
+  auto client = mdf::client::MdfClient::Connect(client_options);
+  if (!client.ok()) {
+    spdlog::error("connect: {}", client.status().ToString());
+    return 1;
+  }
+
+  mdf::sim::ClosedLoopOptions options;
+  options.execute_actions = absl::GetFlag(FLAGS_execute);
+  mdf::v1::SessionOptions& session = options.session;
+  session.set_history(absl::GetFlag(FLAGS_history));
+  session.set_horizon(absl::GetFlag(FLAGS_horizon));
+  session.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
+  session.mutable_sampling()->set_eta(
+      static_cast<float>(absl::GetFlag(FLAGS_eta)));
+  const std::string mode = absl::GetFlag(FLAGS_mode);
+  if (mode == "policy") {
+    session.set_mode(mdf::v1::SAMPLE_MODE_POLICY);
+  } else if (mode == "world_action") {
+    session.set_mode(mdf::v1::SAMPLE_MODE_WORLD_ACTION);
+  } else {
+    spdlog::error("--mode must be policy or world_action, got '{}'", mode);
+    return 2;
+  }
+  for (absl::string_view m :
+       absl::StrSplit(absl::GetFlag(FLAGS_absent), ',', absl::SkipEmpty())) {
+    session.add_absent_modalities(std::string(m));
+  }
+  session.set_robot_id("mdf_sim_client");
+  options.corruption.translate_m = absl::GetFlag(FLAGS_pcd_translate_m);
+  options.corruption.jitter_m = absl::GetFlag(FLAGS_pcd_jitter_m);
+  options.corruption.dropout = absl::GetFlag(FLAGS_pcd_dropout);
+
+  mdf::sim::ClosedLoopRunner runner(client->get(), options);
+  std::vector<mdf::sim::EpisodeResult> results;
+  const int episodes = absl::GetFlag(FLAGS_episodes);
+  const uint64_t seed0 = absl::GetFlag(FLAGS_seed);
+  for (int i = 0; i < episodes; ++i) {
+    absl::StatusOr<mdf::sim::EpisodeResult> r = runner.RunEpisode(seed0 + i);
+    if (!r.ok()) {
+      spdlog::error("episode seed {}: {}", seed0 + i, r.status().ToString());
+      return 1;
+    }
+    const auto s = mdf::sim::Summarize({*r});
+    std::printf(
+        "episode %3d seed %llu: %-7s  %5.1f s sim  %3d chunks  latency p50 "
+        "%.1f ms p99 %.1f ms  (%s v%lld)\n",
+        i, static_cast<unsigned long long>(r->seed),
+        r->success ? "SUCCESS" : "fail", r->sim_seconds, r->chunks_received,
+        1e3 * s.latency_p50_s, 1e3 * s.latency_p99_s, r->model_name.c_str(),
+        static_cast<long long>(r->model_version));
+    std::fflush(stdout);
+    results.push_back(*std::move(r));
+  }
+  const mdf::sim::Summary summary = mdf::sim::Summarize(results);
+  std::printf(
+      "success %d/%d = %.1f%% (95%% CI %.1f–%.1f%%), mean insertion %.2f s, "
+      "chunk latency p50 %.1f ms p99 %.1f ms\n",
+      summary.successes, summary.episodes, 100 * summary.success_rate,
+      100 * summary.ci95_low, 100 * summary.ci95_high, summary.mean_insertion_s,
+      1e3 * summary.latency_p50_s, 1e3 * summary.latency_p99_s);
+  if (const std::string path = absl::GetFlag(FLAGS_report); !path.empty()) {
+    std::ofstream out(path);
+    out << mdf::sim::ReportJson(options, results, summary).dump(2) << "\n";
+    if (!out) {
+      spdlog::error("could not write {}", path);
+      return 1;
+    }
+  }
+  return 0;
+}

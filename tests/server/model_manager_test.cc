@@ -1,0 +1,103 @@
+// ModelManager without gRPC: highest version served, polling picks up new
+// versions, a broken version keeps the old one serving.
+#include "server/model_manager.h"
+
+#include <filesystem>
+
+#include "common/status_matchers.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "model/safetensors.h"
+#include "tests/server/test_model.h"
+
+namespace mdf::serving {
+namespace {
+
+using ::mdf::testing::IsOk;
+using ::mdf::testing::StatusIs;
+using ::testing::HasSubstr;
+
+ModelManagerOptions Options(const std::string& repository) {
+  ModelManagerOptions options;
+  options.repository = repository;
+  return options;
+}
+
+bool WaitForVersion(const ModelManager& manager, int64_t version) {
+  for (int i = 0; i < 200; ++i) {
+    auto current = manager.current();
+    if (current != nullptr && current->version == version) return true;
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  return false;
+}
+
+TEST(ModelManagerTest, ServesTheHighestVersionAndIgnoresNonVersionDirs) {
+  testing::TempDir repo;
+  testing::WriteTestModel(repo.path(), "m", 2);
+  testing::WriteTestModel(repo.path(), "m", 10);
+  std::filesystem::create_directories(repo.path() + "/m/tmp");
+  std::filesystem::create_directories(repo.path() + "/m/11");  // No file yet.
+  ModelManager manager(Options(repo.path()), nullptr);
+  ASSERT_THAT(manager.LoadInitial(), IsOk());
+  ASSERT_NE(manager.current(), nullptr);
+  EXPECT_EQ(manager.current()->version, 10);
+  EXPECT_EQ(manager.model_name(), "m");
+  EXPECT_EQ(manager.status().serving().version(), 10);
+}
+
+TEST(ModelManagerTest, MissingRepositoryIsNotFound) {
+  ModelManager manager(Options("/nonexistent/repo"), nullptr);
+  EXPECT_THAT(manager.LoadInitial(),
+              StatusIs(absl::StatusCode::kNotFound, HasSubstr("repository")));
+  EXPECT_EQ(manager.current(), nullptr);
+}
+
+TEST(ModelManagerTest, PollingSwapsInNewVersionsAndKeepsOldOnFailure) {
+  testing::TempDir repo;
+  testing::WriteTestModel(repo.path(), "m", 1);
+  ServerMetrics metrics;
+  int swaps = 0;
+  ModelManagerOptions options = Options(repo.path());
+  options.model_name = "m";
+  options.poll_interval = absl::Milliseconds(20);
+  options.on_swap = [&swaps](const ServedModel&) { ++swaps; };
+  ModelManager manager(options, &metrics);
+  ASSERT_THAT(manager.LoadInitial(), IsOk());
+  const std::shared_ptr<const ServedModel> v1 = manager.current();
+  manager.StartPolling();
+
+  testing::WriteTestModel(repo.path(), "m", 2, /*seed=*/9);
+  ASSERT_TRUE(WaitForVersion(manager, 2));
+  EXPECT_EQ(v1->version, 1);  // A held handle keeps its version alive.
+  EXPECT_NE(manager.current()->model->checksum(), v1->model->checksum());
+
+  std::filesystem::create_directories(repo.path() + "/m/3");
+  ASSERT_THAT(
+      WriteFileBytes(repo.path() + "/m/3/model.safetensors", "not a model"),
+      IsOk());
+  for (int i = 0; i < 100 && manager.status().last_attempted_version() != 3;
+       ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  absl::SleepFor(absl::Milliseconds(100));  // Several more polls.
+  manager.StopPolling();
+  EXPECT_EQ(manager.current()->version, 2);
+  EXPECT_EQ(manager.status().last_attempted_version(), 3);
+  EXPECT_FALSE(manager.status().last_error().empty());
+  EXPECT_EQ(swaps, 2);
+  // An explicit reload retries (and fails the same way).
+  EXPECT_FALSE(manager.Reload().ok());
+  EXPECT_EQ(manager.current()->version, 2);
+}
+
+TEST(ModelManagerTest, WarmUpRunsASampleOnTheModel) {
+  testing::TempDir repo;
+  const std::string path = testing::WriteTestModel(repo.path(), "m", 1);
+  absl::StatusOr<std::shared_ptr<const Model>> model = Model::Load(path);
+  ASSERT_THAT(model, IsOk());
+  EXPECT_THAT(WarmUp(**model), IsOk());
+}
+
+}  // namespace
+}  // namespace mdf::serving

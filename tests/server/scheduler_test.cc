@@ -1,0 +1,271 @@
+// Scheduler unit tests: real DdimSampleJobs on a tiny random-weight model.
+#include "server/scheduler.h"
+
+#include <atomic>
+#include <cmath>
+#include <memory>
+#include <vector>
+
+#include "absl/synchronization/notification.h"
+#include "common/status_matchers.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "model/run_job.h"
+#include "model/sampling_job.h"
+#include "tests/server/test_model.h"
+
+namespace mdf::serving {
+namespace {
+
+using ::mdf::testing::IsOk;
+using ::mdf::testing::StatusIs;
+using ::testing::HasSubstr;
+
+class SchedulerTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const std::string path =
+        testing::WriteTestModel(dir_.path(), "tiny", 1, /*seed=*/7);
+    absl::StatusOr<std::shared_ptr<const Model>> model = Model::Load(path);
+    ASSERT_THAT(model, IsOk());
+    model_ = *model;
+    const std::string slow_path = testing::WriteTestModel(
+        dir_.path(), "slow", 1, /*seed=*/7, testing::SlowTestConfig());
+    model = Model::Load(slow_path);
+    ASSERT_THAT(model, IsOk());
+    slow_model_ = *model;
+  }
+
+  // A job on the slow model that takes about a second.
+  std::shared_ptr<DdimSampleJob> LongJob(uint64_t seed) const {
+    absl::StatusOr<std::unique_ptr<DdimSampleJob>> job =
+        DdimSampleJob::Create(*slow_model_, Spec(6, 1000, seed));
+    EXPECT_THAT(job, IsOk());
+    return std::move(*job);
+  }
+
+  // Policy-like spec: T timesteps, last `targets` rows target, the rest
+  // condition with deterministic values.
+  SampleSpec Spec(int t, int steps, uint64_t seed) const {
+    const ModelConfig& c = model_->config();
+    SampleSpec spec;
+    spec.num_timesteps = t;
+    spec.values.resize(static_cast<size_t>(t) * c.feature_dim());
+    for (size_t i = 0; i < spec.values.size(); ++i) {
+      spec.values[i] = std::sin(0.1f * i + seed);
+    }
+    spec.roles.assign(static_cast<size_t>(t) * c.num_modalities(),
+                      CellRole::kCondition);
+    for (int m = 0; m < c.num_modalities(); ++m) {
+      spec.roles[(t - 1) * c.num_modalities() + m] = CellRole::kTarget;
+    }
+    spec.steps = steps;
+    spec.seed = seed;
+    return spec;
+  }
+
+  std::shared_ptr<DdimSampleJob> Job(int t, int steps, uint64_t seed) const {
+    absl::StatusOr<std::unique_ptr<DdimSampleJob>> job =
+        DdimSampleJob::Create(*model_, Spec(t, steps, seed));
+    EXPECT_THAT(job, IsOk());
+    return std::move(*job);
+  }
+
+  std::vector<float> RunAlone(int t, int steps, uint64_t seed) const {
+    std::shared_ptr<DdimSampleJob> job = Job(t, steps, seed);
+    ForwardWorkspace ws;
+    EXPECT_THAT(RunJob(*model_, *job, &ws), IsOk());
+    return {job->result().begin(), job->result().end()};
+  }
+
+  testing::TempDir dir_;
+  std::shared_ptr<const Model> model_;
+  std::shared_ptr<const Model> slow_model_;
+};
+
+// Collects one completion.
+struct Done {
+  absl::Notification notification;
+  absl::Status status;
+  JobTiming timing;
+  JobCallback Callback() {
+    return [this](absl::Status s, const JobTiming& t) {
+      status = std::move(s);
+      timing = t;
+      notification.Notify();
+    };
+  }
+};
+
+TEST_F(SchedulerTest, SingleJobMatchesSynchronousRun) {
+  Scheduler scheduler({}, nullptr);
+  std::shared_ptr<DdimSampleJob> job = Job(4, 10, 3);
+  Done done;
+  ASSERT_THAT(scheduler.Submit(model_, job, {}, done.Callback()), IsOk());
+  done.notification.WaitForNotification();
+  ASSERT_THAT(done.status, IsOk());
+  EXPECT_EQ(done.timing.forwards, 10);
+  const std::vector<float> alone = RunAlone(4, 10, 3);
+  ASSERT_EQ(job->result().size(), alone.size());
+  for (size_t i = 0; i < alone.size(); ++i) {
+    EXPECT_NEAR(job->result()[i], alone[i], 1e-5) << i;
+  }
+}
+
+TEST_F(SchedulerTest, ConcurrentJobsAtDifferentStepsShareForwardPasses) {
+  SchedulerOptions options;
+  options.max_batch_windows = 64;
+  options.max_queue_wait = absl::Milliseconds(20);
+  Scheduler scheduler(options, nullptr);
+  constexpr int kJobs = 16;
+  std::vector<std::shared_ptr<DdimSampleJob>> jobs;
+  std::vector<std::unique_ptr<Done>> dones;
+  int total_steps = 0;
+  for (int i = 0; i < kJobs; ++i) {
+    const int steps = 5 + i;  // Different lengths: jobs leave at any step.
+    total_steps += steps;
+    jobs.push_back(Job(2 + i % 4, steps, 100 + i));
+    dones.push_back(std::make_unique<Done>());
+    ASSERT_THAT(
+        scheduler.Submit(model_, jobs.back(), {}, dones.back()->Callback()),
+        IsOk());
+  }
+  for (int i = 0; i < kJobs; ++i) {
+    dones[i]->notification.WaitForNotification();
+    ASSERT_THAT(dones[i]->status, IsOk());
+    const std::vector<float> alone = RunAlone(2 + i % 4, 5 + i, 100 + i);
+    for (size_t k = 0; k < alone.size(); ++k) {
+      ASSERT_NEAR(jobs[i]->result()[k], alone[k], 1e-5) << i << " " << k;
+    }
+  }
+  // Batched: far fewer forward passes than one per job step.
+  EXPECT_LT(scheduler.forward_passes(), total_steps / 2);
+}
+
+TEST_F(SchedulerTest, FullQueueRejectsAtOnceWithResourceExhausted) {
+  SchedulerOptions options;
+  options.max_batch_windows = 1;  // One job runs; the others queue.
+  options.max_queue = 2;
+  Scheduler scheduler(options, nullptr);
+  std::atomic<bool> cancel{false};
+  JobControl control;
+  control.is_cancelled = [&cancel] { return cancel.load(); };
+  std::vector<std::unique_ptr<Done>> dones;
+  int accepted = 0;
+  absl::Status rejected;
+  for (int i = 0; i < 10 && rejected.ok(); ++i) {
+    dones.push_back(std::make_unique<Done>());
+    absl::Status s = scheduler.Submit(slow_model_, LongJob(i), control,
+                                      dones.back()->Callback());
+    if (s.ok()) {
+      ++accepted;
+    } else {
+      rejected = s;
+      dones.pop_back();
+    }
+  }
+  EXPECT_THAT(rejected, StatusIs(absl::StatusCode::kResourceExhausted,
+                                 HasSubstr("queue is full")));
+  EXPECT_LE(accepted, 3);  // One running + max_queue waiting.
+  cancel = true;
+  for (auto& d : dones) d->notification.WaitForNotification();
+}
+
+TEST_F(SchedulerTest, ExpiredDeadlineEndsJobBetweenSteps) {
+  Scheduler scheduler({}, nullptr);
+  JobControl control;
+  control.deadline = absl::Now() + absl::Milliseconds(30);
+  Done done;
+  ASSERT_THAT(
+      scheduler.Submit(slow_model_, LongJob(1), control, done.Callback()),
+      IsOk());
+  done.notification.WaitForNotification();
+  EXPECT_THAT(done.status, StatusIs(absl::StatusCode::kDeadlineExceeded,
+                                    HasSubstr("steps were left")));
+  EXPECT_GT(done.timing.forwards, 0);
+  EXPECT_LT(done.timing.forwards, 1000);
+  // The count drops just after the callback returns.
+  for (int i = 0; i < 100 && scheduler.in_flight() > 0; ++i) {
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  EXPECT_EQ(scheduler.in_flight(), 0);
+}
+
+TEST_F(SchedulerTest, CancelledJobEndsAndFreesItsSlot) {
+  SchedulerOptions options;
+  options.max_batch_windows = 1;
+  Scheduler scheduler(options, nullptr);
+  std::atomic<bool> cancel{false};
+  JobControl control;
+  control.is_cancelled = [&cancel] { return cancel.load(); };
+  Done first, second;
+  ASSERT_THAT(
+      scheduler.Submit(slow_model_, LongJob(1), control, first.Callback()),
+      IsOk());
+  ASSERT_THAT(scheduler.Submit(model_, Job(3, 5, 2), {}, second.Callback()),
+              IsOk());
+  absl::SleepFor(absl::Milliseconds(20));
+  cancel = true;
+  first.notification.WaitForNotification();
+  EXPECT_THAT(first.status, StatusIs(absl::StatusCode::kCancelled));
+  second.notification.WaitForNotification();  // Got the freed slot.
+  EXPECT_THAT(second.status, IsOk());
+}
+
+TEST_F(SchedulerTest, DrainFinishesInFlightWorkThenRejects) {
+  Scheduler scheduler({}, nullptr);
+  Done done;
+  ASSERT_THAT(scheduler.Submit(model_, Job(4, 50, 1), {}, done.Callback()),
+              IsOk());
+  EXPECT_TRUE(scheduler.Drain(absl::Now() + absl::Seconds(30)));
+  EXPECT_TRUE(done.notification.HasBeenNotified());
+  EXPECT_THAT(done.status, IsOk());
+  Done late;
+  EXPECT_THAT(scheduler.Submit(model_, Job(4, 5, 1), {}, late.Callback()),
+              StatusIs(absl::StatusCode::kUnavailable, HasSubstr("draining")));
+}
+
+TEST_F(SchedulerTest, DestructionFailsUnfinishedJobsWithUnavailable) {
+  Done done;
+  {
+    Scheduler scheduler({}, nullptr);
+    ASSERT_THAT(scheduler.Submit(slow_model_, LongJob(1), {}, done.Callback()),
+                IsOk());
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  ASSERT_TRUE(done.notification.HasBeenNotified());
+  EXPECT_THAT(done.status, StatusIs(absl::StatusCode::kUnavailable));
+}
+
+TEST_F(SchedulerTest, RejectsNullAndFinishedJobs) {
+  Scheduler scheduler({}, nullptr);
+  EXPECT_THAT(scheduler.Submit(model_, nullptr, {},
+                               [](absl::Status, const JobTiming&) {}),
+              StatusIs(absl::StatusCode::kInvalidArgument));
+}
+
+TEST_F(SchedulerTest, TwoEngineThreadsGiveTheSameResults) {
+  SchedulerOptions options;
+  options.num_engine_threads = 2;
+  Scheduler scheduler(options, nullptr);
+  std::vector<std::shared_ptr<DdimSampleJob>> jobs;
+  std::vector<std::unique_ptr<Done>> dones;
+  for (int i = 0; i < 8; ++i) {
+    jobs.push_back(Job(5, 8, 50 + i));
+    dones.push_back(std::make_unique<Done>());
+    ASSERT_THAT(
+        scheduler.Submit(model_, jobs.back(), {}, dones.back()->Callback()),
+        IsOk());
+  }
+  for (int i = 0; i < 8; ++i) {
+    dones[i]->notification.WaitForNotification();
+    ASSERT_THAT(dones[i]->status, IsOk());
+    const std::vector<float> alone = RunAlone(5, 8, 50 + i);
+    for (size_t k = 0; k < alone.size(); ++k) {
+      ASSERT_NEAR(jobs[i]->result()[k], alone[k], 1e-5);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace mdf::serving

@@ -1,0 +1,117 @@
+// SIGTERM drain of the real mdf_server binary, run as a subprocess: in-flight
+// calls finish OK, new calls are refused, the process exits 0 in time.
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "client/mdf_client.h"
+#include "gtest/gtest.h"
+#include "tests/server/test_model.h"
+
+namespace mdf::serving {
+namespace {
+
+// Starts mdf_server; returns its pid and gRPC port (0 on failure).
+struct Child {
+  pid_t pid = -1;
+  int port = 0;
+  FILE* log = nullptr;
+};
+
+Child StartServer(const std::string& repository) {
+  int pipe_fds[2];
+  EXPECT_EQ(pipe(pipe_fds), 0);
+  Child child;
+  child.pid = fork();
+  if (child.pid == 0) {
+    dup2(pipe_fds[1], STDERR_FILENO);
+    close(pipe_fds[0]);
+    const std::string binary =
+        std::string(MDF_BINARY_DIR) + "/server/mdf_server";
+    const std::string repo = "--model_repository=" + repository;
+    execl(binary.c_str(), binary.c_str(), "--grpc_address=127.0.0.1:0",
+          "--metrics_address=", repo.c_str(), "--drain_deadline_s=20",
+          static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  close(pipe_fds[1]);
+  child.log = fdopen(pipe_fds[0], "r");
+  char line[4096];
+  while (fgets(line, sizeof(line), child.log) != nullptr) {
+    const std::string text(line);
+    const size_t at = text.find("listening grpc_port=");
+    if (at == std::string::npos) continue;
+    const std::string rest = text.substr(at + 20);
+    EXPECT_TRUE(absl::SimpleAtoi(rest.substr(0, rest.find(' ')), &child.port));
+    break;
+  }
+  return child;
+}
+
+TEST(SigtermDrainTest, InFlightCallsFinishAndTheServerExitsZero) {
+  testing::TempDir repo;
+  testing::WriteTestModel(repo.path(), "slow", 1, 5, testing::SlowTestConfig());
+  Child child = StartServer(repo.path());
+  ASSERT_GT(child.port, 0) << "mdf_server did not start";
+  // Keep draining the child's log so it never blocks on a full pipe.
+  std::thread log_reader([log = child.log] {
+    char line[4096];
+    while (fgets(line, sizeof(line), log) != nullptr) {
+    }
+  });
+
+  client::ClientOptions options;
+  options.target = absl::StrCat("127.0.0.1:", child.port);
+  options.timeout = absl::Seconds(30);
+  options.max_attempts = 1;
+  auto client = client::MdfClient::Connect(options);
+  ASSERT_TRUE(client.ok());
+  auto info = (*client)->GetModelInfo();
+  ASSERT_TRUE(info.ok()) << info.status();
+
+  mdf::v1::SampleActionsRequest slow;
+  for (int t = 0; t < 3; ++t) *slow.add_history() = testing::TestFrame(t);
+  slow.set_horizon(3);
+  slow.mutable_sampling()->set_steps(1000);
+  constexpr int kCalls = 4;
+  std::vector<absl::Status> results(kCalls);
+  std::vector<absl::Time> finished(kCalls);
+  std::vector<std::thread> calls;
+  for (int i = 0; i < kCalls; ++i) {
+    calls.emplace_back([&, i] {
+      results[i] = (*client)->SampleActions(slow).status();
+      finished[i] = absl::Now();
+    });
+  }
+  absl::SleepFor(absl::Milliseconds(100));  // All four are running.
+  ASSERT_EQ(kill(child.pid, SIGTERM), 0);
+  const absl::Time term = absl::Now();
+  absl::SleepFor(absl::Milliseconds(200));  // main() polls every 50 ms.
+  mdf::v1::SampleActionsRequest fast = slow;
+  fast.mutable_sampling()->set_steps(2);
+  const absl::Status refused = (*client)->SampleActions(fast).status();
+  EXPECT_EQ(refused.code(), absl::StatusCode::kUnavailable) << refused;
+  for (auto& t : calls) t.join();
+  for (int i = 0; i < kCalls; ++i) {
+    EXPECT_TRUE(results[i].ok()) << results[i];
+    EXPECT_GT(finished[i], term) << "call " << i << " ended before SIGTERM";
+  }
+
+  int status = 0;
+  ASSERT_EQ(waitpid(child.pid, &status, 0), child.pid);
+  EXPECT_TRUE(WIFEXITED(status));
+  EXPECT_EQ(WEXITSTATUS(status), 0);
+  EXPECT_LT(absl::Now() - term, absl::Seconds(20));
+  log_reader.join();
+  fclose(child.log);
+}
+
+}  // namespace
+}  // namespace mdf::serving

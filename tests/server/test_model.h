@@ -1,0 +1,130 @@
+// Test helpers: tiny random-weight MDF models written as real model files into
+// a temporary repository (models/<name>/<version>/model.safetensors).
+#ifndef MDF_TESTS_SERVER_TEST_MODEL_H_
+#define MDF_TESTS_SERVER_TEST_MODEL_H_
+
+#include <unistd.h>
+
+#include <cstdint>
+#include <filesystem>
+#include <random>
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "gtest/gtest.h"
+#include "mdf/v1/types.pb.h"
+#include "model/model_file.h"
+#include "model/random_init.h"
+
+namespace mdf::serving::testing {
+
+// TinyConfig plus a privileged pcd_full cloud, a 6-D wrench (so the standard
+// Wrench field applies) and a reward: every RPC has its modalities.
+// Order: pcd_partial, pcd_full, wrench, action, reward.
+inline ModelConfig ServingTestConfig() {
+  ModelConfig c = TinyConfig();
+  ModalityConfig pcd = c.modalities[0];
+  ModalityConfig full = pcd;
+  full.name = "pcd_full";
+  ModalityConfig wrench = c.modalities[1];
+  wrench.raw_dim = wrench.feature_dim = 6;
+  wrench.mean = {0.0f, 1.0f, -2.0f, 0.0f, 0.1f, 0.0f};
+  wrench.std = {2.0f, 3.0f, 0.5f, 1.0f, 1.0f, 0.2f};
+  ModalityConfig action = c.modalities[2];
+  ModalityConfig reward = action;
+  reward.name = "reward";
+  reward.raw_dim = reward.feature_dim = 1;
+  reward.mean = {0.5f};
+  reward.std = {0.5f};
+  c.modalities = {pcd, full, wrench, action, reward};
+  return c;
+}
+
+// ServingTestConfig with a wider transformer (about 1 ms per forward pass
+// here), for tests that need a job to still be running a little later.
+inline ModelConfig SlowTestConfig() {
+  ModelConfig c = ServingTestConfig();
+  c.transformer.d_model = 128;
+  c.transformer.num_layers = 4;
+  c.transformer.num_heads = 4;
+  c.transformer.d_ff = 512;
+  return c;
+}
+
+// A unique temporary directory, removed on destruction.
+class TempDir {
+ public:
+  TempDir() {
+    static int counter = 0;
+    path_ = (std::filesystem::temp_directory_path() /
+             absl::StrCat("mdf_server_test_", getpid(), "_", counter++))
+                .string();
+    std::filesystem::remove_all(path_);
+    std::filesystem::create_directories(path_);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    std::filesystem::remove_all(path_, ec);
+  }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+// Writes <root>/<name>/<version>/model.safetensors; returns its path.
+inline std::string WriteTestModel(
+    const std::string& root, const std::string& name, int64_t version,
+    uint64_t seed = 1, const ModelConfig& config = ServingTestConfig()) {
+  const std::filesystem::path dir =
+      std::filesystem::path(root) / name / absl::StrCat(version);
+  std::filesystem::create_directories(dir);
+  const std::string path = (dir / "model.safetensors").string();
+  const absl::Status status =
+      WriteModelFile(path, config, RandomWeights(config, seed));
+  EXPECT_TRUE(status.ok()) << status;
+  return path;
+}
+
+// A cloud of `n` points near the test model's cloud center.
+inline mdf::v1::PointCloud TestCloud(int n, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> u(-0.05f, 0.05f);
+  std::string bytes(static_cast<size_t>(n) * 12, '\0');
+  float* xyz = reinterpret_cast<float*>(bytes.data());
+  for (int i = 0; i < n; ++i) {
+    xyz[3 * i + 0] = 0.5f + u(rng);
+    xyz[3 * i + 1] = 0.0f + u(rng);
+    xyz[3 * i + 2] = 0.2f + u(rng);
+  }
+  mdf::v1::PointCloud cloud;
+  cloud.set_xyz(bytes);
+  cloud.set_num_points(n);
+  return cloud;
+}
+
+// A fully observed frame of the test model (pcd_full left out unless asked).
+inline mdf::v1::Frame TestFrame(int t, bool with_full = false) {
+  mdf::v1::Frame f;
+  f.set_timestamp_ns(1'000'000'000LL + t * 100'000'000LL);
+  f.set_frame_seq(t);
+  *f.mutable_pcd_partial() = TestCloud(16, 100 + t);
+  if (with_full) *f.mutable_pcd_full() = TestCloud(16, 200 + t);
+  mdf::v1::Wrench* w = f.mutable_wrench();
+  w->set_fx(0.1f * t);
+  w->set_fy(1.0f);
+  w->set_fz(-2.0f + 0.05f * t);
+  w->set_tx(0.01f);
+  w->set_ty(0.1f);
+  w->set_tz(-0.02f);
+  if (t > 0) {
+    f.mutable_action()->add_values(0.01f * t);
+    f.mutable_action()->add_values(-0.01f);
+  }
+  f.set_reward(0.25f);
+  return f;
+}
+
+}  // namespace mdf::serving::testing
+
+#endif  // MDF_TESTS_SERVER_TEST_MODEL_H_
