@@ -6,7 +6,16 @@ find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 # (Haswell / Zen 1 and later); set empty for a baseline SSE2 build. Only
 # model/*.cc get it, and no Eigen type crosses a public header, so mixing
 # with other flags elsewhere is ODR-safe.
-set(MDF_MODEL_ARCH "x86-64-v3" CACHE STRING
+# The default follows the build machine, so a CPU without AVX2/FMA never gets
+# an engine that dies with SIGILL; pass -DMDF_MODEL_ARCH=... to cross-build.
+set(_mdf_default_arch "")
+if(EXISTS /proc/cpuinfo)
+  file(READ /proc/cpuinfo _mdf_cpuinfo)
+  if(_mdf_cpuinfo MATCHES " avx2" AND _mdf_cpuinfo MATCHES " fma")
+    set(_mdf_default_arch "x86-64-v3")
+  endif()
+endif()
+set(MDF_MODEL_ARCH "${_mdf_default_arch}" CACHE STRING
     "-march= level for the Eigen engine (empty: compiler default)")
 
 mdf_add_library(mdf_model

@@ -3,8 +3,10 @@
 //
 // Shapes: N = Σ_b T_b packed tokens, d = d_model, D = feature dim, M =
 // modalities, E = noise hidden dim. All activations are row-major [N, C]
-// views of ForwardWorkspace buffers; weights are row-major [out, in] maps
-// of the loaded tensors, so `x · Wᵀ` is one GEMM over all tokens.
+// ForwardWorkspace buffers. Every linear layer `x · Wᵀ + b` is one GEMM over
+// all N tokens with our own kernel (Gemm below) on weights transposed and
+// packed once at load; Eigen does the elementwise math (erf, exp) and the
+// point-cloud autoencoder products.
 #include "model/model.h"
 
 #include <Eigen/Core>
@@ -14,6 +16,7 @@
 #include <algorithm>
 #include <cmath>
 #include <deque>
+#include <limits>
 #include <numbers>
 #include <optional>
 #include <unsupported/Eigen/SpecialFunctions>
@@ -30,7 +33,6 @@ using RowMat =
 using MatMap = Eigen::Map<RowMat>;
 using ConstMatMap = Eigen::Map<const RowMat>;
 using ConstRowVec = Eigen::Map<const Eigen::RowVectorXf>;
-using Strided = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
 
 struct Linear {
   // [in, out]: the torch [out, in] weight, transposed.
@@ -176,23 +178,34 @@ void GemmPanel(const float* x, int n, int in, const float* panel, int out,
 }
 
 // Y[n, out] (+)= X[n, in] · Wt[in, out], Wt also given packed as `wp`.
+// Rows go in chunks of kRowChunk so a chunk of X stays in L2 while every
+// weight panel streams past it (otherwise a 1000-window anomaly batch
+// re-reads X from DRAM once per panel).
+constexpr int kRowChunk = 10 * kRowBlock;
+
 void Gemm(const float* x, int n, int in, const float* wp, const float* wt,
           int out, float* y, bool accumulate) {
-  int o = 0;
-  for (; o + kPanel <= out; o += kPanel, wp += size_t(in) * kPanel) {
-    GemmPanel<kPanel / 8>(x, n, in, wp, out, y + o, accumulate);
-  }
-  for (; o + 8 <= out; o += 8, wp += size_t(in) * 8) {
-    GemmPanel<1>(x, n, in, wp, out, y + o, accumulate);
-  }
-  for (; o < out; ++o) {  // Scalar tail (out % 8 columns).
-    for (int r = 0; r < n; ++r) {
-      float sum = 0.0f;
-      for (int i = 0; i < in; ++i) {
-        sum += x[size_t(r) * in + i] * wt[size_t(i) * out + o];
+  for (int r0 = 0; r0 < n; r0 += kRowChunk) {
+    const int rows = std::min(kRowChunk, n - r0);
+    const float* xc = x + size_t(r0) * in;
+    float* yc = y + size_t(r0) * out;
+    const float* panel = wp;
+    int o = 0;
+    for (; o + kPanel <= out; o += kPanel, panel += size_t(in) * kPanel) {
+      GemmPanel<kPanel / 8>(xc, rows, in, panel, out, yc + o, accumulate);
+    }
+    for (; o + 8 <= out; o += 8, panel += size_t(in) * 8) {
+      GemmPanel<1>(xc, rows, in, panel, out, yc + o, accumulate);
+    }
+    for (; o < out; ++o) {  // Scalar tail (out % 8 columns).
+      for (int r = 0; r < rows; ++r) {
+        float sum = 0.0f;
+        for (int i = 0; i < in; ++i) {
+          sum += xc[size_t(r) * in + i] * wt[size_t(i) * out + o];
+        }
+        float& dst = yc[size_t(r) * out + o];
+        dst = accumulate ? dst + sum : sum;
       }
-      float& dst = y[size_t(r) * out + o];
-      dst = accumulate ? dst + sum : sum;
     }
   }
 }
@@ -226,25 +239,75 @@ void LinearAccumulate(const Linear& l, const float* x, int n, float* y) {
 }
 // ---------------------------------------------------------------------------
 
+// Position-independent kernels. Eigen's vectorized reductions and
+// transcendental functions peel scalar iterations until the data is aligned,
+// so the same row could round differently at another buffer offset. These
+// helpers fix the operation order (8 lanes, fixed combine; erf/exp always
+// through Eigen's packet path, tail padded) so each token's result depends
+// only on its own values: that makes PredictNoise bit-identical for a
+// window alone or in any batch.
+
+// Σ a[i]·b[i] / Σ a[i] in a fixed order (8 lanes, then a fixed tree).
+inline float CombineLanes(const float* lane) {
+  return ((lane[0] + lane[4]) + (lane[1] + lane[5])) +
+         ((lane[2] + lane[6]) + (lane[3] + lane[7]));
+}
+inline float Dot(const float* a, const float* b, int n) {
+  float lane[8] = {};
+  int i = 0;
+  for (; i + 8 <= n; i += 8) {
+    for (int j = 0; j < 8; ++j) lane[j] += a[i + j] * b[i + j];
+  }
+  for (int j = 0; i < n; ++i, ++j) lane[j] += a[i] * b[i];
+  return CombineLanes(lane);
+}
+inline float Sum(const float* a, int n) {
+  float lane[8] = {};
+  int i = 0;
+  for (; i + 8 <= n; i += 8) {
+    for (int j = 0; j < 8; ++j) lane[j] += a[i + j];
+  }
+  for (int j = 0; i < n; ++i, ++j) lane[j] += a[i];
+  return CombineLanes(lane);
+}
+
+// x[i] = f(x[i]) for an Eigen array expression f, 8 elements at a time.
+template <typename F>
+inline void MapInPlace(float* x, int64_t n, F f) {
+  using Packet = Eigen::Array<float, 8, 1>;
+  int64_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    Packet p = Eigen::Map<const Packet>(x + i);
+    Eigen::Map<Packet>(x + i) = f(p);
+  }
+  if (i < n) {
+    Packet p = Packet::Zero();
+    std::copy(x + i, x + n, p.data());
+    p = f(p);
+    std::copy(p.data(), p.data() + (n - i), x + i);
+  }
+}
+
 // Row-wise LayerNorm (biased variance, eps inside the sqrt, as torch).
 void LayerNormForward(const Norm& ln, const float* x, int n, float* y) {
-  const ConstMatMap X(x, n, ln.dim);
-  MatMap Y(y, n, ln.dim);
-  const auto w = ConstRowVec(ln.w, ln.dim).array();
-  const auto b = ConstRowVec(ln.b, ln.dim).array();
+  const int d = ln.dim;
   for (int r = 0; r < n; ++r) {
-    const float mean = X.row(r).mean();
-    const float var = (X.row(r).array() - mean).square().mean();
+    const float* xr = x + size_t(r) * d;
+    float* yr = y + size_t(r) * d;
+    const float mean = Sum(xr, d) / d;
+    for (int i = 0; i < d; ++i) yr[i] = xr[i] - mean;
+    const float var = Dot(yr, yr, d) / d;
     const float inv = 1.0f / std::sqrt(var + kLnEps);
-    Y.row(r).array() = (X.row(r).array() - mean) * inv * w + b;
+    for (int i = 0; i < d; ++i) yr[i] = yr[i] * inv * ln.w[i] + ln.b[i];
   }
 }
 
 // GELU with the exact erf form (torch's default approximate='none').
 void GeluInPlace(float* x, int64_t n) {
-  auto a = Eigen::Map<Eigen::ArrayXf>(x, n);
-  a = 0.5f * a *
-      (1.0f + (a * static_cast<float>(std::numbers::sqrt2 / 2)).erf());
+  MapInPlace(x, n, [](const auto& a) {
+    return 0.5f * a *
+           (1.0f + (a * static_cast<float>(std::numbers::sqrt2 / 2)).erf());
+  });
 }
 
 void SiluInPlace(float* x, int64_t n) {
@@ -498,22 +561,30 @@ absl::Status Model::PredictNoise(std::span<const WindowRef> batch,
       const int off = ws->offsets_[b], T = batch[b].num_timesteps;
       for (int hd = 0; hd < heads; ++hd) {
         const float* base = qkv + size_t(off) * 3 * d + hd * dh;
-        const Strided Q(base, T, dh, Eigen::OuterStride<>(3 * d));
-        const Strided Kh(base + d, T, dh, Eigen::OuterStride<>(3 * d));
-        const Strided V(base + 2 * d, T, dh, Eigen::OuterStride<>(3 * d));
-        MatMap S(scores, T, T);  // [T, T]; keys only from this window.
-        // lazyProduct: coefficient-wise, no temporaries (a scaled
-        // operand would be materialized on the heap).
-        S.noalias() = Q.lazyProduct(Kh.transpose());
-        S *= scale;
-        for (int r = 0; r < T; ++r) {
-          const float mx = S.row(r).maxCoeff();
-          S.row(r) = (S.row(r).array() - mx).exp();
-          S.row(r) /= S.row(r).sum();
+        const float* q = base;
+        const float* k = base + d;
+        const float* v = base + 2 * d;
+        const size_t stride = size_t(3) * d;
+        for (int t = 0; t < T; ++t) {
+          // Scores of query t against this window's T keys only.
+          float* srow = scores + size_t(t) * T;
+          float mx = -std::numeric_limits<float>::infinity();
+          for (int u = 0; u < T; ++u) {
+            srow[u] = Dot(q + t * stride, k + u * stride, dh) * scale;
+            mx = std::max(mx, srow[u]);
+          }
+          for (int u = 0; u < T; ++u) srow[u] -= mx;
+          MapInPlace(srow, T, [](const auto& a) { return a.exp(); });
+          const float inv = 1.0f / Sum(srow, T);
+          // attn[t, head] = Σ_u softmax[u] · v_u.
+          float* o = attn + size_t(off + t) * d + hd * dh;
+          std::fill(o, o + dh, 0.0f);
+          for (int u = 0; u < T; ++u) {
+            const float p = srow[u] * inv;
+            const float* vu = v + u * stride;
+            for (int i = 0; i < dh; ++i) o[i] += p * vu[i];
+          }
         }
-        Eigen::Map<RowMat, 0, Eigen::OuterStride<>> O(
-            attn + size_t(off) * d + hd * dh, T, dh, Eigen::OuterStride<>(d));
-        O.noalias() = S.lazyProduct(V);
       }
     }
     LinearAccumulate(blk.proj, attn, n, h);

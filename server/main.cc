@@ -23,7 +23,7 @@
 ABSL_FLAG(std::string, grpc_address, "0.0.0.0:50051",
           "host:port for gRPC (MdfService, MdfAdmin, grpc.health.v1, "
           "reflection); port 0 picks a free port (logged)");
-ABSL_FLAG(std::string, metrics_address, "0.0.0.0:9090",
+ABSL_FLAG(std::string, metrics_address, "0.0.0.0:9464",
           "host:port for the Prometheus /metrics HTTP endpoint; empty "
           "disables it");
 ABSL_FLAG(std::string, model_repository, MDF_DEFAULT_MODEL_REPOSITORY,

@@ -25,6 +25,9 @@ void MdfServer::SetServing(bool serving) {
   if (health == nullptr) return;
   health->SetServingStatus(serving);  // Overall ("") and every service.
   health->SetServingStatus(mdf::v1::MdfService::service_full_name(), serving);
+  // Process liveness (Kubernetes livenessProbe): SERVING whenever the server
+  // answers at all, so a slow model load or a drain never gets it restarted.
+  health->SetServingStatus(std::string(kLivenessHealthService), true);
 }
 
 absl::Status MdfServer::Start() {

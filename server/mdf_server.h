@@ -27,6 +27,12 @@
 
 namespace mdf::serving {
 
+// grpc.health.v1 service names: "" and "mdf.v1.MdfService" are SERVING only
+// with a loaded, warmed model and not draining (readiness); this one is
+// SERVING while the process answers (liveness).
+inline constexpr char kLivenessHealthService[] = "liveness";
+
+
 struct MdfServerOptions {
   std::string grpc_address = "0.0.0.0:50051";
   // host:port of the Prometheus endpoint; empty = no HTTP endpoint.

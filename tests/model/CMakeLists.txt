@@ -1,6 +1,13 @@
 # Unit tests of the Eigen engine and the model file (label unit, fast).
 foreach(_t config safetensors model_file schedule model sampling_job
-           anomaly_job forward_alloc)
+           anomaly_job)
   mdf_add_test(${_t}_test SOURCES ${_t}_test.cc
     DEPS mdf::mdf_model mdf::mdf_common_testing LABELS unit)
 endforeach()
+
+# Interposes malloc to count allocations, which clashes with the sanitizers'
+# own allocator: only in plain builds.
+if(NOT MDF_SANITIZE)
+  mdf_add_test(forward_alloc_test SOURCES forward_alloc_test.cc
+    DEPS mdf::mdf_model mdf::mdf_common_testing LABELS unit)
+endif()

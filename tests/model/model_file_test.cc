@@ -200,7 +200,11 @@ TEST(ModelFileTest, LoadsReferenceSizeModelWellUnderASecond) {
   const double mb = static_cast<double>(ReadFileBytes(path)->size()) / 1e6;
   std::printf("loaded %.1f MB in %.3f s\n", mb, seconds);
   EXPECT_GT(mb, 10.0);
+#if defined(__SANITIZE_ADDRESS__) || !defined(NDEBUG)
+  // Instrumented or unoptimized builds: the time bound means nothing here.
+#else
   EXPECT_LT(seconds, 1.0);
+#endif
   EXPECT_EQ((*model)->checksum().size(), 64u);
 }
 

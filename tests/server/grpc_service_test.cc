@@ -719,6 +719,9 @@ TEST_F(GrpcServiceTest, HealthIsNotServingUntilAModelLoadsAndWhileDraining) {
   };
   EXPECT_EQ(check(""), ServingStatus::kNotServing);
   EXPECT_EQ(check("mdf.v1.MdfService"), ServingStatus::kNotServing);
+  // Liveness does not depend on the model (Kubernetes must not restart a
+  // server that is still loading).
+  EXPECT_EQ(check(kLivenessHealthService), ServingStatus::kServing);
   mdf::v1::SampleActionsResponse response;
   EXPECT_EQ(
       server.stub->SampleActions(Ctx().get(), PolicyRequest(2, 2, 1), &response)
@@ -759,6 +762,7 @@ TEST_F(GrpcServiceTest, HealthIsNotServingUntilAModelLoadsAndWhileDraining) {
   absl::SleepFor(absl::Milliseconds(5));
   EXPECT_GT(server.server->core().scheduler().in_flight(), 0);
   EXPECT_EQ(check(""), ServingStatus::kNotServing);
+  EXPECT_EQ(check(kLivenessHealthService), ServingStatus::kServing);
   EXPECT_EQ(
       server.stub->SampleActions(Ctx().get(), PolicyRequest(2, 2, 1), &response)
           .error_code(),

@@ -1,0 +1,22 @@
+# Benchmarks (Google Benchmark). Optional: skipped with a message when the
+# library is missing.
+find_package(benchmark QUIET)
+if(NOT benchmark_FOUND)
+  message(STATUS "MDF: Google Benchmark not found (libbenchmark-dev); "
+                 "bench/ skipped")
+  return()
+endif()
+
+if(TARGET mdf_model)
+  # Eigen engine: forward, policy sampling, point-cloud AE, anomaly sweep.
+  mdf_add_executable(mdf_engine_bench
+    SOURCES engine_bench.cc
+    DEPS mdf_model benchmark::benchmark)
+  # Eigen vs libtorch on the same weights, when the trainer is built.
+  if(TARGET mdf_train)
+    target_link_libraries(mdf_engine_bench PRIVATE mdf_train)
+    target_compile_definitions(mdf_engine_bench PRIVATE MDF_HAVE_TORCH=1)
+  else()
+    target_compile_definitions(mdf_engine_bench PRIVATE MDF_HAVE_TORCH=0)
+  endif()
+endif()
