@@ -11,3 +11,11 @@ mdf_add_test(sim_dataset_test SOURCES dataset_test.cc
 # ~100 full expert episodes: minutes on one core.
 mdf_add_test(sim_expert_test SOURCES expert_test.cc
   DEPS mdf::mdf_sim mdf::mdf_common_testing LABELS slow TIMEOUT 1800)
+
+# Closed loop over a real loopback gRPC server (needs client/ and server/).
+if(TARGET mdf_sim_runner AND TARGET mdf_grpc_service)
+  mdf_add_test(sim_closed_loop_test SOURCES closed_loop_test.cc
+    DEPS mdf_sim_runner mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_model
+         mdf::mdf_common_testing
+    LABELS integration TIMEOUT 300)
+endif()

@@ -1,0 +1,167 @@
+// The robot side end to end: the real simulated cell driven by the
+// closed-loop runner over a real loopback StreamControl session against an
+// in-process mdf_server on a tiny random-weight model with the cell's
+// modalities. Random weights cannot insert the peg; the test checks the loop
+// (frames in, chunks out, actions executed, latency measured), not success.
+#include "sim_client/closed_loop.h"
+
+#include <cmath>
+#include <cstring>
+#include <memory>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "client/mdf_client.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "tests/server/grpc_test_util.h"
+
+namespace mdf::sim {
+namespace {
+
+using ::testing::DoubleNear;
+using ::testing::Ge;
+
+// The cell's modalities, in dataset order, with a tiny transformer.
+ModelConfig CellModelConfig() {
+  ModelConfig c = serving::testing::ServingTestConfig();
+  ModalityConfig& action = c.modalities[3];
+  action.raw_dim = action.feature_dim = 6;  // dxyz (m), drotvec (rad)
+  action.mean.assign(6, 0.0f);
+  action.std.assign(6, 0.01f);
+  ModalityConfig proprio = action;
+  proprio.name = "proprio";
+  proprio.raw_dim = proprio.feature_dim = kProprioDim;
+  proprio.mean.assign(kProprioDim, 0.0f);
+  proprio.std.assign(kProprioDim, 1.0f);
+  for (ModalityConfig& m : c.modalities) {
+    if (m.num_points > 0) {
+      m.num_points = 512;
+      m.cloud_center = {0.55f, 0.0f, 0.05f};
+      m.cloud_scale = 0.1f;
+    }
+  }
+  // pcd_partial, pcd_full, wrench, action, proprio, reward.
+  c.modalities.insert(c.modalities.begin() + 4, proprio);
+  return c;
+}
+
+Observation MakeObservation() {
+  Observation obs;
+  obs.pcd_partial.resize(512, 3);
+  obs.pcd_full.resize(512, 3);
+  for (int i = 0; i < 512; ++i) {
+    obs.pcd_partial.row(i) << 0.5f + 1e-4f * i, -0.01f * (i % 7), 0.02f;
+    obs.pcd_full.row(i) = obs.pcd_partial.row(i);
+  }
+  obs.wrench << 0.1, -0.2, 4.2, 0.01, -0.02, 0.003;
+  obs.proprio.setConstant(0.25);
+  obs.reward = 0.5;
+  return obs;
+}
+
+TEST(ToFrameTest, PacksCloudBitExactlyAndOmitsPrivilegedAndFirstAction) {
+  const Observation obs = MakeObservation();
+  std::mt19937_64 rng(1);
+  const mdf::v1::Frame frame = ToFrame(obs, nullptr, 123, 7, {}, rng);
+  EXPECT_EQ(frame.timestamp_ns(), 123);
+  EXPECT_EQ(frame.frame_seq(), 7u);
+  ASSERT_EQ(frame.pcd_partial().num_points(), 512u);
+  ASSERT_EQ(frame.pcd_partial().xyz().size(), 512u * 12u);
+  EXPECT_EQ(std::memcmp(frame.pcd_partial().xyz().data(),
+                        obs.pcd_partial.data(), 512 * 12),
+            0);
+  EXPECT_FALSE(frame.has_pcd_full());  // privileged: never sent
+  EXPECT_FALSE(frame.has_action());    // first frame: no executed action
+  EXPECT_FLOAT_EQ(frame.wrench().fz(), 4.2f);
+  EXPECT_EQ(frame.proprio().values_size(), kProprioDim);
+  EXPECT_FLOAT_EQ(frame.reward(), 0.5f);
+
+  const Vector6d action = Vector6d::Constant(0.01);
+  EXPECT_EQ(ToFrame(obs, &action, 0, 1, {}, rng).action().values_size(), 6);
+}
+
+TEST(ToFrameTest, TranslationCorruptionShiftsWholeCloudWithinBound) {
+  const Observation obs = MakeObservation();
+  std::mt19937_64 rng(3);
+  CloudCorruption c;
+  c.translate_m = 0.01;
+  const mdf::v1::Frame frame = ToFrame(obs, nullptr, 0, 1, c, rng);
+  const float* xyz =
+      reinterpret_cast<const float*>(frame.pcd_partial().xyz().data());
+  float offset[3];
+  for (int k = 0; k < 3; ++k) {
+    offset[k] = xyz[k] - obs.pcd_partial(0, k);
+    EXPECT_LE(std::abs(offset[k]), 0.01f + 1e-6f);
+  }
+  EXPECT_GT(std::abs(offset[0]) + std::abs(offset[1]) + std::abs(offset[2]),
+            0.0f);
+  for (int i = 0; i < 512; ++i) {
+    for (int k = 0; k < 3; ++k) {
+      EXPECT_NEAR(xyz[3 * i + k] - obs.pcd_partial(i, k), offset[k], 1e-6f);
+    }
+  }
+}
+
+TEST(SummarizeTest, WilsonIntervalAndLatencyPercentiles) {
+  std::vector<EpisodeResult> results(10);
+  for (int i = 0; i < 10; ++i) {
+    results[i].success = i < 9;
+    results[i].sim_seconds = 2.0;
+    results[i].chunk_latency_s = {0.001 * (i + 1)};
+  }
+  const Summary s = Summarize(results);
+  EXPECT_EQ(s.successes, 9);
+  EXPECT_DOUBLE_EQ(s.success_rate, 0.9);
+  // Wilson 95 % interval for 9/10: [0.596, 0.982].
+  EXPECT_THAT(s.ci95_low, DoubleNear(0.596, 1e-3));
+  EXPECT_THAT(s.ci95_high, DoubleNear(0.982, 1e-3));
+  EXPECT_DOUBLE_EQ(s.mean_insertion_s, 2.0);
+  EXPECT_THAT(s.latency_p50_s, DoubleNear(0.0055, 1e-9));
+  EXPECT_THAT(s.latency_max_s, DoubleNear(0.010, 1e-9));
+}
+
+TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
+  serving::testing::TempDir repo;
+  serving::testing::WriteTestModel(repo.path(), "cell_tiny", 1, 5,
+                                   CellModelConfig());
+  serving::testing::TestServer server(
+      serving::testing::LoopbackOptions(repo.path()));
+
+  client::ClientOptions client_options;
+  client_options.target =
+      absl::StrCat("127.0.0.1:", server.server->grpc_port());
+  absl::StatusOr<std::unique_ptr<client::MdfClient>> client =
+      client::MdfClient::Connect(client_options);
+  ASSERT_TRUE(client.ok()) << client.status();
+
+  ClosedLoopOptions options;
+  options.session.set_history(2);
+  options.session.set_horizon(3);
+  options.session.mutable_sampling()->set_steps(5);
+  options.execute_actions = 2;
+  CellConfig cell;
+  cell.episode_seconds = 1.0;  // 10 policy steps
+  ClosedLoopRunner runner(client->get(), options, cell);
+
+  absl::StatusOr<EpisodeResult> result = runner.RunEpisode(1000);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->steps, 10);
+  EXPECT_DOUBLE_EQ(result->sim_seconds, 1.0);
+  // One decision every 2 executed actions: 5 decisions, each with its chunk.
+  EXPECT_EQ(result->chunk_latency_s.size(), 5u);
+  EXPECT_THAT(result->chunks_received, Ge(5));
+  EXPECT_EQ(result->model_name, "cell_tiny");
+  EXPECT_EQ(result->model_version, 1);
+  for (double latency : result->chunk_latency_s) {
+    EXPECT_GT(latency, 0.0);
+    EXPECT_LT(latency, 5.0);
+  }
+  const nlohmann::json report =
+      ReportJson(options, {*result}, Summarize({*result}));
+  EXPECT_EQ(report["summary"]["episodes"], 1);
+  EXPECT_EQ(report["options"]["horizon"], 3);
+}
+
+}  // namespace
+}  // namespace mdf::sim
