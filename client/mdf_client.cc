@@ -48,6 +48,9 @@ absl::StatusOr<std::unique_ptr<MdfClient>> MdfClient::Connect(
   }
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(options.max_message_bytes);
+  if (!options.lb_policy.empty()) {
+    args.SetLoadBalancingPolicyName(options.lb_policy);
+  }
   args.SetMaxSendMessageSize(options.max_message_bytes);
   auto channel = grpc::CreateCustomChannel(options.target, credentials, args);
   return std::unique_ptr<MdfClient>(

@@ -27,7 +27,12 @@
 namespace mdf::client {
 
 struct ClientOptions {
-  std::string target = "127.0.0.1:50051";      // host:port.
+  // host:port, or any gRPC target, e.g. "dns:///mdf-server-headless:50051"
+  // to resolve every replica behind a Kubernetes headless Service.
+  std::string target = "127.0.0.1:50051";
+  // gRPC load-balancing policy across resolved addresses: "" (gRPC's
+  // default, pick_first) or "round_robin" (spread calls over all replicas).
+  std::string lb_policy;
   absl::Duration timeout = absl::Seconds(10);  // Per attempt.
   int max_attempts = 3;                        // >= 1; UNAVAILABLE only.
   absl::Duration initial_backoff = absl::Milliseconds(50);  // Doubles.

@@ -39,7 +39,10 @@
 #include "common/logging.h"
 #include "nlohmann/json.hpp"
 
-ABSL_FLAG(std::string, target, "127.0.0.1:50051", "server host:port");
+ABSL_FLAG(std::string, target, "127.0.0.1:50051",
+          "server host:port or gRPC target (e.g. dns:///svc:50051)");
+ABSL_FLAG(std::string, lb_policy, "",
+          "gRPC load-balancing policy: empty (pick_first) or round_robin");
 ABSL_FLAG(std::string, mode, "unary", "unary | stream");
 ABSL_FLAG(int, concurrency, 1, "unary closed loop: concurrent workers");
 ABSL_FLAG(double, rate, 0.0,
@@ -266,6 +269,7 @@ int main(int argc, char** argv) {
   mdf::InitLogging("warn").IgnoreError();
   mdf::client::ClientOptions options;
   options.target = absl::GetFlag(FLAGS_target);
+  options.lb_policy = absl::GetFlag(FLAGS_lb_policy);
   options.timeout = absl::Milliseconds(absl::GetFlag(FLAGS_timeout_ms));
   options.auth_token = absl::GetFlag(FLAGS_auth_token);
   auto client = mdf::client::MdfClient::Connect(options);

@@ -29,7 +29,10 @@
 #include "common/logging.h"
 #include "google/protobuf/util/json_util.h"
 
-ABSL_FLAG(std::string, target, "127.0.0.1:50051", "server host:port");
+ABSL_FLAG(std::string, target, "127.0.0.1:50051",
+          "server host:port or gRPC target (e.g. dns:///svc:50051)");
+ABSL_FLAG(std::string, lb_policy, "",
+          "gRPC load-balancing policy: empty (pick_first) or round_robin");
 ABSL_FLAG(int, timeout_ms, 10000, "deadline of each call attempt (ms)");
 ABSL_FLAG(int, attempts, 3, "attempts on UNAVAILABLE (with backoff)");
 ABSL_FLAG(std::string, auth_token, "", "bearer token, if the server wants one");
@@ -318,6 +321,7 @@ int main(int argc, char** argv) {
   }
   mdf::client::ClientOptions options;
   options.target = absl::GetFlag(FLAGS_target);
+  options.lb_policy = absl::GetFlag(FLAGS_lb_policy);
   options.timeout = absl::Milliseconds(absl::GetFlag(FLAGS_timeout_ms));
   options.max_attempts = absl::GetFlag(FLAGS_attempts);
   options.auth_token = absl::GetFlag(FLAGS_auth_token);

@@ -61,6 +61,7 @@ def check_dir(directory, problems):
 
     workloads = {}
     configmaps = {d["metadata"]["name"] for _, d in docs if d["kind"] == "ConfigMap"}
+    claims = {d["metadata"]["name"] for _, d in docs if d["kind"] == "PersistentVolumeClaim"}
     for path, doc in docs:
         for name, template in pod_specs(doc):
             labels = get(template, "metadata.labels") or {}
@@ -94,6 +95,9 @@ def check_dir(directory, problems):
                 cm = get(v, "configMap.name")
                 if cm and cm not in configmaps:
                     problems.append(f"{path}: volume {v['name']} uses missing ConfigMap {cm}")
+                claim = get(v, "persistentVolumeClaim.claimName")
+                if claim and claim not in claims:
+                    problems.append(f"{path}: volume {v['name']} uses missing PVC {claim}")
             grace = get(template, "spec.terminationGracePeriodSeconds")
             if doc["kind"] == "Deployment" and grace is None:
                 problems.append(f"{path}: no terminationGracePeriodSeconds")

@@ -43,3 +43,24 @@ services:
     ports:
       - "127.0.0.1:3000:3000"
     depends_on: [prometheus]
+
+  # Closed-loop episodes against the server (the robot side), repeated so the
+  # dashboard has traffic; reports land in the sim-reports volume.
+  sim-client:
+    build:
+      context: ..
+      dockerfile: deploy/Dockerfile.sim
+    image: localhost/mdf-sim:latest
+    entrypoint: ["/bin/sh", "-c"]
+    command:
+      - >-
+        i=0; while true; do
+        mdf_sim_client --server=mdf-server:50051 --episodes=5 --seed=$$((1000 + 5 * i))
+        --report=/data/report-$$i.json || sleep 5; i=$$((i + 1)); done
+    volumes:
+      - sim-reports:/data
+    depends_on: [mdf-server]
+    restart: unless-stopped
+
+volumes:
+  sim-reports: {}

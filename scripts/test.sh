@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The project's one test command (README, CI): installs dependencies if
-# missing, builds, checks formatting and runs every ctest test.
+# missing, builds, checks formatting and runs the ctest tests — all of them
+# except label `learning` (the learning checks train a model inside the test:
+# tens of minutes on 2 cores; run them with `scripts/test.sh -L learning`).
 #
 # Usage: scripts/test.sh [ctest args...]   e.g. scripts/test.sh -L unit
 set -euo pipefail
@@ -10,4 +12,5 @@ build_dir="${MDF_BUILD_DIR:-$root/build}"
 "$root/scripts/build.sh"
 "$root/scripts/check-format.sh"
 cd "$build_dir"
+if (($# == 0)); then set -- -LE learning; fi
 ctest --output-on-failure --timeout 900 -j "${MDF_TEST_JOBS:-2}" "$@"

@@ -245,6 +245,7 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
                         {"frames_skipped", r.frames_skipped},
                         {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
                         {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
+                        {"chunk_latency_s", r.chunk_latency_s},
                         {"model", r.model_name},
                         {"model_version", r.model_version}});
   }

@@ -17,7 +17,10 @@
 #include "common/logging.h"
 #include "sim_client/closed_loop.h"
 
-ABSL_FLAG(std::string, server, "127.0.0.1:50051", "MDF server host:port");
+ABSL_FLAG(std::string, server, "127.0.0.1:50051",
+          "MDF server host:port or gRPC target (e.g. dns:///svc:50051)");
+ABSL_FLAG(std::string, lb_policy, "",
+          "gRPC load-balancing policy: empty (pick_first) or round_robin");
 ABSL_FLAG(int, episodes, 10, "episodes to run");
 ABSL_FLAG(uint64_t, seed, 1000,
           "seed of the first episode; episode i uses seed + i (training "
@@ -53,6 +56,7 @@ int main(int argc, char** argv) {
 
   mdf::client::ClientOptions client_options;
   client_options.target = absl::GetFlag(FLAGS_server);
+  client_options.lb_policy = absl::GetFlag(FLAGS_lb_policy);
   client_options.timeout = absl::Seconds(absl::GetFlag(FLAGS_timeout_s));
   auto client = mdf::client::MdfClient::Connect(client_options);
   if (!client.ok()) {

@@ -1,6 +1,12 @@
 # mdf_pointcloud: crop → voxel grid → FPS for camera clouds (simulator and
 # server). PCL components without VTK/MPI only (TOOLCHAIN.md).
-find_package(PCL 1.13 REQUIRED COMPONENTS common filters kdtree search)
+# Optional for server-only builds (the container image): without PCL the
+# target is absent and the simulator (which needs it) is skipped.
+find_package(PCL 1.13 QUIET COMPONENTS common filters kdtree search)
+if(NOT PCL_FOUND)
+  message(STATUS "MDF: PCL not found; mdf_pointcloud (and the simulator) skipped")
+  return()
+endif()
 
 mdf_add_library(mdf_pointcloud
   SOURCES preprocess.cc

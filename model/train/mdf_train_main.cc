@@ -1,0 +1,215 @@
+// mdf_train: synthetic data, stage-1 autoencoder and stage-2 MDF training,
+// golden parity files. `mdf_train --help` lists every flag.
+//
+//   mdf_train synth  --episodes 200 --out synth.h5 --seed 1
+//   mdf_train ae     --data synth.h5 --out ae.safetensors
+//   mdf_train mdf    --data synth.h5 --ae ae.safetensors --out
+//   model.safetensors mdf_train golden --out_dir tests/testdata
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "common/logging.h"
+#include "common/status_macros.h"
+#include "model/train/golden.h"
+#include "model/train/synth.h"
+#include "model/train/trainer.h"
+
+// Common.
+ABSL_FLAG(std::string, data, "", "Input HDF5 dataset (ae, mdf).");
+ABSL_FLAG(std::string, out, "",
+          "Output: .h5 (synth), ae.safetensors (ae), model.safetensors (mdf). "
+          "Checkpoints go to <out>.ckpt.");
+ABSL_FLAG(uint64_t, seed, 0, "Random seed.");
+ABSL_FLAG(int, threads, 2, "Torch intra-op threads.");
+ABSL_FLAG(std::string, log_level, "info", "spdlog level.");
+// synth.
+ABSL_FLAG(int, episodes, 100, "synth: number of episodes.");
+ABSL_FLAG(int, episode_length, 40, "synth: frames per episode (10 Hz).");
+ABSL_FLAG(int, points, 512, "synth: points per cloud.");
+ABSL_FLAG(double, valid_fraction, 0.1, "synth: fraction of episodes in valid.");
+// Optimization (ae, mdf).
+ABSL_FLAG(int, steps, 2000, "Optimizer steps (total, including resumed).");
+ABSL_FLAG(int, batch_size, 128, "Windows (mdf) or clouds (ae) per step.");
+ABSL_FLAG(double, lr, 1e-3, "Peak learning rate (AdamW).");
+ABSL_FLAG(int, warmup_steps, 100, "Linear LR warmup steps, then cosine.");
+ABSL_FLAG(double, weight_decay, 1e-4, "AdamW decoupled weight decay.");
+ABSL_FLAG(double, ema_decay, 0.999, "EMA decay of the exported weights.");
+ABSL_FLAG(double, grad_clip, 1.0, "Global grad-norm clip; <= 0 disables.");
+ABSL_FLAG(int, checkpoint_every, 500, "Checkpoint period in steps; 0 = off.");
+ABSL_FLAG(bool, resume, false, "Resume from <out>.ckpt when it exists.");
+ABSL_FLAG(int, eval_every, 250, "Validation-loss period in steps.");
+ABSL_FLAG(bool, progress, true, "Progress bar on stderr.");
+ABSL_FLAG(int, num_train_steps, 1000,
+          "ae: diffusion steps K (mdf: from --ae).");
+// ae.
+ABSL_FLAG(std::string, clouds, "pcd_partial,pcd_full",
+          "ae: point-cloud modalities (one autoencoder each).");
+ABSL_FLAG(int, latent_dim, 64, "ae: encoder latent dims.");
+ABSL_FLAG(int, decoder_hidden_dim, 128, "ae: decoder width H.");
+ABSL_FLAG(int, decoder_time_dim, 32, "ae: decoder level-embedding dims.");
+ABSL_FLAG(int, decoder_points, 256, "ae: points per cloud in the loss.");
+// mdf.
+ABSL_FLAG(std::string, ae, "", "mdf: stage-1 autoencoder file.");
+ABSL_FLAG(std::string, modalities,
+          "pcd_partial,pcd_full,wrench,action,proprio,reward",
+          "mdf: modalities in model order.");
+ABSL_FLAG(int, d_model, 128, "mdf: transformer width.");
+ABSL_FLAG(int, num_layers, 4, "mdf: transformer layers.");
+ABSL_FLAG(int, num_heads, 4, "mdf: attention heads.");
+ABSL_FLAG(int, d_ff, 512, "mdf: FFN width.");
+ABSL_FLAG(int, t_max, 10, "mdf: window length T_max.");
+ABSL_FLAG(int, noise_embed_dim, 128, "mdf: sinusoidal level-embedding dims.");
+ABSL_FLAG(int, noise_hidden_dim, 64, "mdf: level-embedding MLP width E.");
+ABSL_FLAG(std::string, level_sampler, "iid",
+          "mdf: 'iid' (MDF, per-cell uniform levels) or 'binary' (baseline: "
+          "clean observations, future actions at one level).");
+ABSL_FLAG(double, short_window_fraction, 0.2,
+          "mdf: fraction of windows shorter than t_max.");
+ABSL_FLAG(int, sampling_steps, 50, "mdf: default DDIM steps in the file.");
+ABSL_FLAG(int, nominal_windows, 32,
+          "mdf: valid windows for nominal anomaly stats (0 = skip).");
+// golden.
+ABSL_FLAG(std::string, out_dir, "tests/testdata", "golden: output folder.");
+
+namespace {
+
+using mdf::train::OptimOptions;
+
+OptimOptions Optim() {
+  OptimOptions o;
+  o.steps = absl::GetFlag(FLAGS_steps);
+  o.batch_size = absl::GetFlag(FLAGS_batch_size);
+  o.lr = absl::GetFlag(FLAGS_lr);
+  o.warmup_steps = absl::GetFlag(FLAGS_warmup_steps);
+  o.weight_decay = absl::GetFlag(FLAGS_weight_decay);
+  o.ema_decay = absl::GetFlag(FLAGS_ema_decay);
+  o.grad_clip = absl::GetFlag(FLAGS_grad_clip);
+  o.checkpoint_every = absl::GetFlag(FLAGS_checkpoint_every);
+  o.resume = absl::GetFlag(FLAGS_resume);
+  o.eval_every = absl::GetFlag(FLAGS_eval_every);
+  o.progress = absl::GetFlag(FLAGS_progress);
+  o.seed = absl::GetFlag(FLAGS_seed);
+  return o;
+}
+
+absl::Status Require(const std::string& value, const char* flag) {
+  if (value.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat("--", flag, " is required"));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Run(const std::string& command) {
+  const std::string out = absl::GetFlag(FLAGS_out);
+  if (command == "synth") {
+    MDF_RETURN_IF_ERROR(Require(out, "out"));
+    mdf::train::SynthOptions o;
+    o.num_episodes = absl::GetFlag(FLAGS_episodes);
+    o.episode_length = absl::GetFlag(FLAGS_episode_length);
+    o.num_points = absl::GetFlag(FLAGS_points);
+    o.seed = absl::GetFlag(FLAGS_seed);
+    o.valid_fraction = absl::GetFlag(FLAGS_valid_fraction);
+    MDF_RETURN_IF_ERROR(mdf::train::WriteSynthDataset(out, o));
+    spdlog::info("synth: wrote {} episodes to {}", o.num_episodes, out);
+    return absl::OkStatus();
+  }
+  if (command == "golden") {
+    const std::string dir = absl::GetFlag(FLAGS_out_dir);
+    MDF_RETURN_IF_ERROR(
+        mdf::train::WriteGoldenFiles(dir, absl::GetFlag(FLAGS_seed)));
+    spdlog::info("golden: wrote {}/{{{}, {}}}", dir,
+                 mdf::train::kGoldenModelFile, mdf::train::kGoldenJsonFile);
+    return absl::OkStatus();
+  }
+  mdf::train::SetTorchThreads(absl::GetFlag(FLAGS_threads));
+  if (command == "ae") {
+    mdf::train::AeOptions o;
+    o.data_path = absl::GetFlag(FLAGS_data);
+    o.out_path = out;
+    MDF_RETURN_IF_ERROR(Require(o.data_path, "data"));
+    MDF_RETURN_IF_ERROR(Require(o.out_path, "out"));
+    o.modalities =
+        absl::StrSplit(absl::GetFlag(FLAGS_clouds), ',', absl::SkipEmpty());
+    o.latent_dim = absl::GetFlag(FLAGS_latent_dim);
+    o.pcd.decoder_hidden_dim = absl::GetFlag(FLAGS_decoder_hidden_dim);
+    o.pcd.decoder_time_dim = absl::GetFlag(FLAGS_decoder_time_dim);
+    o.num_train_steps = absl::GetFlag(FLAGS_num_train_steps);
+    o.decoder_points = absl::GetFlag(FLAGS_decoder_points);
+    o.optim = Optim();
+    MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::TrainAutoencoder(o));
+    spdlog::info("ae: {:.1f} steps/s over {:.0f} s", report.steps_per_second,
+                 report.seconds);
+    return absl::OkStatus();
+  }
+  if (command == "mdf") {
+    mdf::train::MdfOptions o;
+    o.data_path = absl::GetFlag(FLAGS_data);
+    o.ae_path = absl::GetFlag(FLAGS_ae);
+    o.out_path = out;
+    MDF_RETURN_IF_ERROR(Require(o.data_path, "data"));
+    MDF_RETURN_IF_ERROR(Require(o.out_path, "out"));
+    o.modalities =
+        absl::StrSplit(absl::GetFlag(FLAGS_modalities), ',', absl::SkipEmpty());
+    o.transformer.d_model = absl::GetFlag(FLAGS_d_model);
+    o.transformer.num_layers = absl::GetFlag(FLAGS_num_layers);
+    o.transformer.num_heads = absl::GetFlag(FLAGS_num_heads);
+    o.transformer.d_ff = absl::GetFlag(FLAGS_d_ff);
+    o.transformer.t_max = absl::GetFlag(FLAGS_t_max);
+    o.transformer.noise_embed_dim = absl::GetFlag(FLAGS_noise_embed_dim);
+    o.transformer.noise_hidden_dim = absl::GetFlag(FLAGS_noise_hidden_dim);
+    const std::string sampler = absl::GetFlag(FLAGS_level_sampler);
+    if (sampler == "iid") {
+      o.level_sampler = mdf::train::LevelSamplerKind::kIidUniform;
+    } else if (sampler == "binary") {
+      o.level_sampler = mdf::train::LevelSamplerKind::kBinaryMask;
+    } else {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "--level_sampler must be 'iid' or 'binary', got '", sampler, "'"));
+    }
+    o.short_window_fraction = absl::GetFlag(FLAGS_short_window_fraction);
+    o.default_sampling_steps = absl::GetFlag(FLAGS_sampling_steps);
+    o.nominal_windows = absl::GetFlag(FLAGS_nominal_windows);
+    o.optim = Optim();
+    MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::TrainMdf(o));
+    spdlog::info("mdf: {:.1f} steps/s over {:.0f} s", report.steps_per_second,
+                 report.seconds);
+    return absl::OkStatus();
+  }
+  return absl::InvalidArgumentError(absl::StrCat(
+      "unknown command '", command, "' (synth | ae | mdf | golden; --help)"));
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "MDF trainer.\n"
+      "  mdf_train synth  --episodes N --out synth.h5 --seed S\n"
+      "  mdf_train ae     --data D.h5 --out ae.safetensors\n"
+      "  mdf_train mdf    --data D.h5 --ae ae.safetensors --out "
+      "model.safetensors\n"
+      "  mdf_train golden --out_dir tests/testdata\n"
+      "Flags below; --helpfull adds the libraries' flags.");
+  const std::vector<char*> args = absl::ParseCommandLine(argc, argv);
+  if (const absl::Status s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level));
+      !s.ok()) {
+    std::fprintf(stderr, "%s\n", s.ToString().c_str());
+    return 2;
+  }
+  if (args.size() != 2) {
+    std::fprintf(stderr, "%s\n", absl::ProgramUsageMessage().data());
+    return 2;
+  }
+  const absl::Status status = Run(args[1]);
+  if (!status.ok()) {
+    spdlog::error("{}", status.ToString());
+    return 1;
+  }
+  return 0;
+}

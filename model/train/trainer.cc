@@ -1,0 +1,935 @@
+// Stage 1 (point-cloud diffusion autoencoders) and stage 2 (MDF) training.
+// See trainer.h for the objectives. libtorch throws: every public function
+// runs its body inside TorchGuard, which turns exceptions into
+// absl::Status.
+#include "model/train/trainer.h"
+
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <functional>
+#include <limits>
+#include <map>
+#include <memory>
+#include <numbers>
+#include <numeric>
+#include <string>
+#include <vector>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "common/logging.h"
+#include "common/status_macros.h"
+#include "model/anomaly_job.h"
+#include "model/model.h"
+#include "model/model_file.h"
+#include "model/run_job.h"
+#include "model/safetensors.h"
+#include "model/schedule.h"
+#include "model/train/h5_dataset.h"
+#include "model/train/torch_modules.h"
+
+extern "C" void openblas_set_num_threads(int) __attribute__((weak));
+
+namespace mdf::train {
+namespace {
+
+constexpr char kAeFormat[] = "mdf_ae";
+constexpr char kAeFormatVersion[] = "1";
+
+// Runs `body`, turning libtorch / std exceptions into INTERNAL errors.
+template <typename T>
+absl::StatusOr<T> TorchGuard(const char* what,
+                             const std::function<absl::StatusOr<T>()>& body) {
+  try {
+    return body();
+  } catch (const c10::Error& e) {
+    return absl::InternalError(
+        absl::StrCat(what, ": libtorch error: ", e.what_without_backtrace()));
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat(what, ": ", e.what()));
+  }
+}
+
+// ----------------------------------------------------------------- progress
+
+std::string FormatDuration(double seconds) {
+  if (!std::isfinite(seconds) || seconds < 0) return "?";
+  const int s = static_cast<int>(seconds);
+  if (s >= 3600) return absl::StrFormat("%dh%02dm", s / 3600, s / 60 % 60);
+  if (s >= 60) return absl::StrFormat("%dm%02ds", s / 60, s % 60);
+  return absl::StrFormat("%ds", s);
+}
+
+// One self-overwriting line on stderr: step, loss, val, steps/s, ETA.
+class ProgressBar {
+ public:
+  ProgressBar(std::string label, int total, bool enabled)
+      : label_(std::move(label)), total_(total), enabled_(enabled) {}
+
+  void Update(int step, int steps_this_run, double seconds, double loss,
+              double valid) {
+    if (!enabled_) return;
+    const double rate = seconds > 0 ? steps_this_run / seconds : 0.0;
+    const double eta = rate > 0 ? (total_ - step) / rate : -1;
+    constexpr int kWidth = 24;
+    const int filled = total_ > 0 ? kWidth * step / total_ : kWidth;
+    std::string bar(filled, '#');
+    bar.resize(kWidth, '.');
+    std::fprintf(
+        stderr,
+        "\r%s [%s] step %d/%d  loss %.4f  val %s  %.2f steps/s  "
+        "ETA %s   ",
+        label_.c_str(), bar.c_str(), step, total_, loss,
+        std::isfinite(valid) ? absl::StrFormat("%.4f", valid).c_str() : "-",
+        rate, FormatDuration(eta).c_str());
+    std::fflush(stderr);
+  }
+  void Finish() {
+    if (enabled_) std::fprintf(stderr, "\n");
+  }
+
+ private:
+  std::string label_;
+  int total_;
+  bool enabled_;
+};
+
+// ----------------------------------------------------------- training loop
+
+double LearningRate(const OptimOptions& o, int step) {
+  if (step < o.warmup_steps) return o.lr * (step + 1) / o.warmup_steps;
+  const double progress =
+      std::min(1.0, double(step - o.warmup_steps) /
+                        std::max(1, o.steps - o.warmup_steps));
+  constexpr double kFloor = 0.1;  // Decay to 10 % of the peak.
+  return o.lr * (kFloor + (1 - kFloor) * 0.5 *
+                              (1 + std::cos(std::numbers::pi * progress)));
+}
+
+struct LoopHooks {
+  // Loss of one fresh training batch (graph attached).
+  std::function<torch::Tensor()> train_loss;
+  // Validation loss with the EMA weights; NaN if there is no valid split.
+  std::function<double()> valid_loss;
+};
+
+// Trains `params` (of `net`) with AdamW + warmup/cosine, keeps an EMA of
+// them in `ema_params` (same order), checkpoints to `ckpt_path`.
+absl::StatusOr<TrainReport> RunLoop(const std::string& label,
+                                    const OptimOptions& o,
+                                    std::vector<torch::Tensor> params,
+                                    std::vector<torch::Tensor> ema_params,
+                                    const std::string& ckpt_path,
+                                    const LoopHooks& hooks) {
+  torch::optim::AdamW optim(
+      params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
+  int start = 0;
+  if (o.resume && std::filesystem::exists(ckpt_path)) {
+    torch::serialize::InputArchive in;
+    in.load_from(ckpt_path);
+    torch::Tensor step;
+    in.read("step", step);
+    start = static_cast<int>(step.item<int64_t>());
+    torch::NoGradGuard no_grad;
+    for (size_t i = 0; i < params.size(); ++i) {
+      torch::Tensor p, e;
+      in.read(absl::StrCat("param/", i), p);
+      in.read(absl::StrCat("ema/", i), e);
+      if (!p.sizes().equals(params[i].sizes())) {
+        return absl::FailedPreconditionError(absl::StrCat(
+            "checkpoint ", ckpt_path, " does not match this model (parameter ",
+            i, " has another shape); delete it or drop --resume"));
+      }
+      params[i].copy_(p);
+      ema_params[i].copy_(e);
+    }
+    torch::serialize::InputArchive optim_in;
+    in.read("optim", optim_in);
+    optim.load(optim_in);
+    spdlog::info("{}: resumed from {} at step {}", label, ckpt_path, start);
+  }
+  // Resumed runs draw a different batch stream than the first run.
+  torch::manual_seed(o.seed * 7919 + start);
+  auto save_checkpoint = [&](int step) {
+    torch::serialize::OutputArchive out, optim_out;
+    out.write("step", torch::tensor(int64_t{step}));
+    for (size_t i = 0; i < params.size(); ++i) {
+      out.write(absl::StrCat("param/", i), params[i].detach());
+      out.write(absl::StrCat("ema/", i), ema_params[i].detach());
+    }
+    optim.save(optim_out);
+    out.write("optim", optim_out);
+    const std::string tmp = ckpt_path + ".tmp";
+    out.save_to(tmp);
+    std::filesystem::rename(tmp, ckpt_path);
+  };
+
+  ProgressBar bar(label, o.steps, o.progress);
+  const auto t0 = std::chrono::steady_clock::now();
+  double smoothed = std::numeric_limits<double>::quiet_NaN();
+  double valid = std::numeric_limits<double>::quiet_NaN();
+  int step = start;
+  for (; step < o.steps; ++step) {
+    for (auto& group : optim.param_groups()) {
+      static_cast<torch::optim::AdamWOptions&>(group.options())
+          .lr(LearningRate(o, step));
+    }
+    optim.zero_grad();
+    torch::Tensor loss = hooks.train_loss();
+    loss.backward();
+    if (o.grad_clip > 0) torch::nn::utils::clip_grad_norm_(params, o.grad_clip);
+    optim.step();
+    {
+      torch::NoGradGuard no_grad;
+      const double decay = std::min(o.ema_decay, (1.0 + step) / (10.0 + step));
+      for (size_t i = 0; i < params.size(); ++i) {
+        ema_params[i].mul_(decay).add_(params[i].detach(), 1 - decay);
+      }
+    }
+    const double l = loss.item<double>();
+    if (!std::isfinite(l)) {
+      return absl::InternalError(absl::StrCat(
+          label, ": loss became non-finite at step ", step, "; lower --lr"));
+    }
+    smoothed = std::isfinite(smoothed) ? 0.98 * smoothed + 0.02 * l : l;
+    const bool last = step + 1 == o.steps;
+    if ((o.eval_every > 0 && (step + 1) % o.eval_every == 0) || last) {
+      valid = hooks.valid_loss();
+    }
+    if ((o.checkpoint_every > 0 && (step + 1) % o.checkpoint_every == 0) ||
+        (last && o.checkpoint_every > 0)) {
+      save_checkpoint(step + 1);
+    }
+    const double secs =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0)
+            .count();
+    if (step % 10 == 0 || last) {
+      bar.Update(step + 1, step + 1 - start, secs, smoothed, valid);
+    }
+  }
+  bar.Finish();
+  TrainReport r;
+  r.steps = step;
+  r.train_loss = smoothed;
+  r.valid_loss = valid;
+  r.seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0)
+          .count();
+  r.steps_per_second = r.seconds > 0 ? (step - start) / r.seconds : 0.0;
+  return r;
+}
+
+std::vector<torch::Tensor> TrainableParams(torch::nn::Module& m) {
+  return m.parameters(/*recurse=*/true);
+}
+
+void CopyParams(const std::vector<torch::Tensor>& from,
+                const std::vector<torch::Tensor>& to) {
+  torch::NoGradGuard no_grad;
+  for (size_t i = 0; i < from.size(); ++i) to[i].copy_(from[i]);
+}
+
+// --------------------------------------------------------------- datasets
+
+absl::StatusOr<std::vector<Episode>> ReadEpisodes(
+    const H5DatasetReader& reader, const std::vector<std::string>& names) {
+  std::vector<Episode> out;
+  for (const auto& n : names) {
+    MDF_ASSIGN_OR_RETURN(Episode e, reader.ReadEpisode(n));
+    out.push_back(std::move(e));
+  }
+  return out;
+}
+
+// Where a modality's raw values live in an episode.
+absl::StatusOr<const FloatArray*> ObsArray(const Episode& e,
+                                           const std::string& name) {
+  const auto it = e.obs.find(name);
+  if (it == e.obs.end()) {
+    return absl::NotFoundError(
+        absl::StrCat(e.name, " has no obs/", name, " (modality '", name, "')"));
+  }
+  return &it->second;
+}
+
+nlohmann::json ParseOrString(const std::string& s) {
+  if (s.empty()) return nlohmann::json::object();
+  auto j = nlohmann::json::parse(s, nullptr, /*allow_exceptions=*/false);
+  return j.is_discarded() ? nlohmann::json(s) : j;
+}
+
+// Center and isotropic scale of a point set [n, 3] (scale = largest
+// per-axis std, so the encoder sees coordinates of unit spread).
+std::pair<std::array<float, 3>, float> CloudNormalization(
+    const torch::Tensor& points) {
+  const torch::Tensor flat = points.reshape({-1, 3}).to(torch::kFloat64);
+  const torch::Tensor mean = flat.mean(0);
+  const double scale = std::max(flat.std(0).max().item<double>(), 1e-6);
+  return {{static_cast<float>(mean[0].item<double>()),
+           static_cast<float>(mean[1].item<double>()),
+           static_cast<float>(mean[2].item<double>())},
+          static_cast<float>(scale)};
+}
+
+torch::Tensor NormalizeCloud(const torch::Tensor& xyz,
+                             const ModalityConfig& mc) {
+  const torch::Tensor c = torch::tensor(
+      std::vector<float>(mc.cloud_center.begin(), mc.cloud_center.end()));
+  return (xyz - c) / mc.cloud_scale;
+}
+
+// Per-dim mean/std with a floor: constant dims get std 1 (their normalized
+// value is 0 whatever the std), near-constant dims are not blown up.
+void SetStats(const torch::Tensor& values, ModalityConfig* mc) {
+  const torch::Tensor v = values.to(torch::kFloat64);
+  const torch::Tensor mean = v.mean(0), std = v.std(0, /*unbiased=*/false);
+  mc->mean.resize(v.size(1));
+  mc->std.resize(v.size(1));
+  for (int64_t j = 0; j < v.size(1); ++j) {
+    mc->mean[j] = static_cast<float>(mean[j].item<double>());
+    const double s = std[j].item<double>();
+    mc->std[j] = static_cast<float>(s < 1e-6 ? 1.0 : std::max(s, 1e-4));
+  }
+}
+
+std::string CheckpointPath(const std::string& out) { return out + ".ckpt"; }
+
+// ------------------------------------------------------------ stage 1: AE
+
+absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
+  if (o.modalities.empty()) {
+    return absl::InvalidArgumentError("ae: no point-cloud modality given");
+  }
+  MDF_ASSIGN_OR_RETURN(auto reader, H5DatasetReader::Open(o.data_path));
+  MDF_ASSIGN_OR_RETURN(std::vector<Episode> train,
+                       ReadEpisodes(*reader, reader->train_names()));
+  MDF_ASSIGN_OR_RETURN(std::vector<Episode> valid,
+                       ReadEpisodes(*reader, reader->valid_names()));
+  if (train.empty()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat(o.data_path, ": no training episodes"));
+  }
+  torch::manual_seed(o.optim.seed);
+  // Clouds per modality, [F, N, 3] raw metres; F capped at max_frames by
+  // striding through the frames.
+  auto gather = [&](const std::vector<Episode>& eps, const std::string& name,
+                    int cap) -> absl::StatusOr<torch::Tensor> {
+    std::vector<torch::Tensor> frames;
+    for (const Episode& e : eps) {
+      MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(e, name));
+      if (a->shape.size() != 3 || a->shape[2] != 3) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(e.name, "/obs/", name, " is not [L, N, 3]: shape [",
+                         absl::StrJoin(a->shape, ","), "]"));
+      }
+      frames.push_back(ToTensor(a->data, a->shape));
+    }
+    if (frames.empty()) return torch::Tensor();
+    torch::Tensor all = torch::cat(frames, 0);
+    if (all.size(0) > cap) {
+      all = all.index_select(
+          0, torch::linspace(0, all.size(0) - 1, cap).to(torch::kInt64));
+    }
+    return all;
+  };
+  ModelConfig config;
+  config.schedule.num_train_steps = o.num_train_steps;
+  config.pcd = o.pcd;
+  std::vector<torch::Tensor> train_clouds, valid_clouds;
+  for (const auto& name : o.modalities) {
+    MDF_ASSIGN_OR_RETURN(torch::Tensor tc, gather(train, name, o.max_frames));
+    MDF_ASSIGN_OR_RETURN(torch::Tensor vc, gather(valid, name, 256));
+    ModalityConfig mc;
+    mc.name = name;
+    mc.kind = ModalityKind::kPointCloud;
+    mc.raw_dim = 3;
+    mc.feature_dim = o.latent_dim;
+    mc.num_points = static_cast<int>(tc.size(1));
+    mc.mean.assign(o.latent_dim, 0.0f);
+    mc.std.assign(o.latent_dim, 1.0f);
+    std::tie(mc.cloud_center, mc.cloud_scale) = CloudNormalization(tc);
+    train_clouds.push_back(NormalizeCloud(tc, mc));
+    valid_clouds.push_back(vc.defined() ? NormalizeCloud(vc, mc) : vc);
+    config.modalities.push_back(mc);
+  }
+  MDF_ASSIGN_OR_RETURN(const NoiseSchedule schedule,
+                       NoiseSchedule::SquaredCosine(o.num_train_steps,
+                                                    config.schedule.max_beta));
+  const torch::Tensor alpha_bar = AlphaBarTensor(schedule).to(torch::kFloat32);
+  const int K = o.num_train_steps;
+
+  MdfNet net(config, /*with_transformer=*/false);
+  MdfNet ema(config, /*with_transformer=*/false);
+  CopyParams(TrainableParams(*net), TrainableParams(*ema));
+
+  // Diffusion-AE loss of `clouds` [B, N, 3] for autoencoder `ae`.
+  auto ae_loss = [&](CloudAutoencoder& ae, const torch::Tensor& clouds,
+                     const torch::Tensor& levels, const torch::Tensor& idx,
+                     const torch::Tensor& eps) {
+    const torch::Tensor z = ae->encoder(clouds);           // [B, L]
+    const torch::Tensor x0 = clouds.index_select(1, idx);  // [B, P, 3]
+    const torch::Tensor ab = alpha_bar.index_select(0, levels).view({-1, 1, 1});
+    const torch::Tensor xk = ab.sqrt() * x0 + (1 - ab).sqrt() * eps;
+    return torch::mse_loss(ae->decoder(xk, z, levels), eps);
+  };
+  const int P = o.decoder_points;
+  LoopHooks hooks;
+  hooks.train_loss = [&] {
+    torch::Tensor total = torch::zeros({});
+    for (size_t m = 0; m < config.modalities.size(); ++m) {
+      const torch::Tensor& all = train_clouds[m];
+      const int64_t N = all.size(1);
+      const torch::Tensor pick =
+          torch::randint(all.size(0), {o.optim.batch_size}, torch::kInt64);
+      const torch::Tensor idx = torch::randperm(N, torch::kInt64)
+                                    .narrow(0, 0, std::min<int64_t>(P, N));
+      const torch::Tensor levels =
+          torch::randint(K, {o.optim.batch_size}, torch::kInt64);
+      const torch::Tensor eps =
+          torch::randn({o.optim.batch_size, idx.size(0), 3});
+      CloudAutoencoder ae = net->cloud(config.modalities[m].name);
+      total = total + ae_loss(ae, all.index_select(0, pick), levels, idx, eps);
+    }
+    return total;
+  };
+  // Fixed validation draws (RunLoop reseeds the global generator after).
+  std::vector<std::tuple<torch::Tensor, torch::Tensor, torch::Tensor>> vfixed;
+  {
+    torch::manual_seed(o.optim.seed + 1);
+    for (const auto& vc : valid_clouds) {
+      if (!vc.defined()) {
+        vfixed.emplace_back();
+        continue;
+      }
+      const int64_t n = vc.size(0), N = vc.size(1);
+      const torch::Tensor idx = torch::randperm(N, torch::kInt64)
+                                    .narrow(0, 0, std::min<int64_t>(P, N));
+      vfixed.emplace_back(torch::randint(K, {n}, torch::kInt64), idx,
+                          torch::randn({n, idx.size(0), 3}));
+    }
+  }
+  hooks.valid_loss = [&]() -> double {
+    torch::NoGradGuard no_grad;
+    double total = 0.0;
+    for (size_t m = 0; m < config.modalities.size(); ++m) {
+      if (!valid_clouds[m].defined()) {
+        return std::numeric_limits<double>::quiet_NaN();
+      }
+      const auto& [levels, idx, eps] = vfixed[m];
+      CloudAutoencoder ae = ema->cloud(config.modalities[m].name);
+      total += ae_loss(ae, valid_clouds[m], levels, idx, eps).item<double>();
+    }
+    return total;
+  };
+  MDF_ASSIGN_OR_RETURN(
+      TrainReport report,
+      RunLoop("ae", o.optim, TrainableParams(*net), TrainableParams(*ema),
+              CheckpointPath(o.out_path), hooks));
+  report.num_train_windows = train_clouds[0].size(0);
+
+  nlohmann::json mods = nlohmann::json::array();
+  for (const auto& mc : config.modalities) {
+    mods.push_back({{"name", mc.name},
+                    {"feature_dim", mc.feature_dim},
+                    {"num_points", mc.num_points},
+                    {"cloud_center", mc.cloud_center},
+                    {"cloud_scale", mc.cloud_scale}});
+  }
+  const nlohmann::json cfg = {
+      {"pcd",
+       {{"decoder_hidden_dim", o.pcd.decoder_hidden_dim},
+        {"decoder_time_dim", o.pcd.decoder_time_dim}}},
+      {"schedule",
+       {{"type", config.schedule.type},
+        {"num_train_steps", o.num_train_steps},
+        {"max_beta", config.schedule.max_beta}}},
+      {"modalities", mods},
+      {"env", ParseOrString(reader->env_json())},
+      {"provenance",
+       {{"stage", "ae"},
+        {"data", o.data_path},
+        {"train_episodes", train.size()},
+        {"valid_episodes", valid.size()},
+        {"train_clouds", report.num_train_windows},
+        {"seed", o.optim.seed},
+        {"steps", report.steps},
+        {"batch_size", o.optim.batch_size},
+        {"lr", o.optim.lr},
+        {"decoder_points", P},
+        {"train_loss", report.train_loss},
+        {"valid_loss", std::isfinite(report.valid_loss)
+                           ? nlohmann::json(report.valid_loss)
+                           : nlohmann::json(nullptr)}}}};
+  MDF_ASSIGN_OR_RETURN(
+      const std::string bytes,
+      SerializeSafetensors(ModuleTensors(*ema),
+                           {{"format", kAeFormat},
+                            {"format_version", kAeFormatVersion},
+                            {"config", cfg.dump()}}));
+  MDF_RETURN_IF_ERROR(WriteFileBytes(o.out_path, bytes));
+  spdlog::info("ae: wrote {} ({} steps, train loss {:.4f}, valid {:.4f})",
+               o.out_path, report.steps, report.train_loss, report.valid_loss);
+  return report;
+}
+
+// ----------------------------------------------------------- stage 2: MDF
+
+struct AeFile {
+  nlohmann::json config;
+  TensorMap tensors;
+};
+
+absl::StatusOr<AeFile> ReadAeFile(const std::string& path) {
+  MDF_ASSIGN_OR_RETURN(const std::string bytes, ReadFileBytes(path));
+  MDF_ASSIGN_OR_RETURN(SafetensorsContents c, ParseSafetensors(bytes));
+  if (c.metadata["format"] != kAeFormat) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(path, " is not a stage-1 autoencoder file (format '",
+                     c.metadata["format"], "', expected '", kAeFormat,
+                     "'); make one with `mdf_train ae`"));
+  }
+  if (c.metadata["format_version"] != kAeFormatVersion) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(path, ": unsupported autoencoder format_version '",
+                     c.metadata["format_version"], "'"));
+  }
+  AeFile f;
+  f.config = nlohmann::json::parse(c.metadata["config"], nullptr, false);
+  if (f.config.is_discarded()) {
+    return absl::DataLossError(absl::StrCat(path, ": bad config JSON"));
+  }
+  f.tensors = std::move(c.tensors);
+  return f;
+}
+
+// All frames of one episode as model features (raw, unnormalized).
+struct EpisodeFeatures {
+  torch::Tensor raw;    // [L, D]
+  torch::Tensor avail;  // [L, M] bool
+};
+
+// Builds the raw feature table of an episode: obs[t] and actions[t-1]
+// (token 0's action unavailable), latents for point clouds.
+absl::StatusOr<EpisodeFeatures> Featurize(const Episode& e,
+                                          const ModelConfig& config,
+                                          MdfNet& net) {
+  const int64_t L = e.num_samples;
+  const int M = config.num_modalities();
+  std::vector<torch::Tensor> cols;
+  torch::Tensor avail = torch::ones({L, M}, torch::kBool);
+  for (int m = 0; m < M; ++m) {
+    const ModalityConfig& mc = config.modalities[m];
+    if (mc.kind == ModalityKind::kPointCloud) {
+      MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(e, mc.name));
+      const torch::Tensor clouds =
+          NormalizeCloud(ToTensor(a->data, a->shape), mc);
+      torch::NoGradGuard no_grad;
+      std::vector<torch::Tensor> z;
+      for (int64_t s = 0; s < L; s += 64) {
+        z.push_back(net->cloud(mc.name)->encoder(
+            clouds.narrow(0, s, std::min<int64_t>(64, L - s))));
+      }
+      cols.push_back(torch::cat(z, 0));
+    } else if (mc.name == "action") {
+      if (e.actions.row_size() != mc.raw_dim) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(e.name, "/actions has ", e.actions.row_size(),
+                         " dims, expected ", mc.raw_dim));
+      }
+      // Token t holds actions[t-1] (ARCHITECTURE.md); token 0 has none.
+      const torch::Tensor a = ToTensor(e.actions.data, {L, mc.raw_dim});
+      cols.push_back(torch::cat(
+          {torch::zeros({1, mc.raw_dim}), a.narrow(0, 0, L - 1)}, 0));
+      avail.index_put_({0, m}, false);
+    } else if (mc.name == "reward") {
+      cols.push_back(ToTensor(e.rewards, {L, 1}));
+    } else {
+      MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(e, mc.name));
+      if (a->row_size() != mc.raw_dim) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(e.name, "/obs/", mc.name, " has ", a->row_size(),
+                         " dims, expected ", mc.raw_dim));
+      }
+      cols.push_back(ToTensor(a->data, {L, mc.raw_dim}));
+    }
+  }
+  return EpisodeFeatures{torch::cat(cols, 1), avail};
+}
+
+// A contiguous table of episodes' normalized features with window starts.
+struct WindowTable {
+  torch::Tensor feats;   // [F, D] normalized
+  torch::Tensor avail;   // [F, M] bool
+  torch::Tensor starts;  // [W] int64 first frame of each t_max window
+};
+
+WindowTable BuildWindows(const std::vector<EpisodeFeatures>& eps,
+                         const torch::Tensor& mean, const torch::Tensor& std,
+                         int t_max) {
+  WindowTable w;
+  std::vector<torch::Tensor> f, a;
+  std::vector<int64_t> starts;
+  int64_t offset = 0;
+  for (const auto& e : eps) {
+    const int64_t L = e.raw.size(0);
+    torch::Tensor n = (e.raw - mean) / std;
+    // Unavailable cells hold 0 (their input is replaced by noise anyway).
+    f.push_back(n);
+    a.push_back(e.avail);
+    for (int64_t s = 0; s + t_max <= L; ++s) starts.push_back(offset + s);
+    offset += L;
+  }
+  w.feats = torch::cat(f, 0);
+  w.avail = torch::cat(a, 0);
+  w.starts = torch::tensor(starts, torch::kInt64);
+  return w;
+}
+
+// Per-cell levels and loss mask for a batch (the swappable sampler).
+struct LevelDraw {
+  torch::Tensor levels;  // [B, T, M] int64
+  torch::Tensor loss;    // [B, T, M] bool: cells in the loss
+};
+
+LevelDraw DrawLevels(LevelSamplerKind kind, int64_t B, int64_t T, int64_t M,
+                     int K, int action_index, const torch::Tensor& lengths) {
+  LevelDraw d;
+  const torch::Tensor valid_t =
+      torch::arange(T).unsqueeze(0) < lengths.unsqueeze(1);  // [B, T]
+  if (kind == LevelSamplerKind::kIidUniform || action_index < 0) {
+    d.levels = torch::randint(K, {B, T, M}, torch::kInt64);
+    d.loss = valid_t.unsqueeze(2).expand({B, T, M}).clone();
+    return d;
+  }
+  // Binary mask: clean everything, noise future actions with one level.
+  d.levels = torch::zeros({B, T, M}, torch::kInt64);
+  const torch::Tensor split =
+      (torch::rand({B}) * (lengths - 1).to(torch::kFloat32))
+          .floor()
+          .to(torch::kInt64) +
+      1;  // [1, T_b - 1]
+  const torch::Tensor future =
+      (torch::arange(T).unsqueeze(0) >= split.unsqueeze(1)) & valid_t;
+  const torch::Tensor k = torch::randint(K, {B, 1}, torch::kInt64);
+  d.levels.select(2, action_index)
+      .copy_(torch::where(future, k.expand({B, T}),
+                          torch::zeros_like(future, torch::kInt64)));
+  d.loss = torch::zeros({B, T, M}, torch::kBool);
+  d.loss.select(2, action_index).copy_(future);
+  return d;
+}
+
+absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
+  MDF_ASSIGN_OR_RETURN(auto reader, H5DatasetReader::Open(o.data_path));
+  MDF_ASSIGN_OR_RETURN(std::vector<Episode> train,
+                       ReadEpisodes(*reader, reader->train_names()));
+  MDF_ASSIGN_OR_RETURN(std::vector<Episode> valid,
+                       ReadEpisodes(*reader, reader->valid_names()));
+  if (train.empty()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat(o.data_path, ": no training episodes"));
+  }
+  torch::manual_seed(o.optim.seed);
+
+  // The model config: modality table (stats filled below), sizes, schedule.
+  ModelConfig config;
+  config.transformer = o.transformer;
+  config.default_sampling_steps = o.default_sampling_steps;
+  config.env = ParseOrString(reader->env_json());
+  if (config.env.is_object() && config.env.contains("control_rate_hz") &&
+      config.env["control_rate_hz"].is_number()) {
+    config.control_rate_hz = config.env["control_rate_hz"].get<double>();
+  }
+  AeFile ae;
+  bool have_ae = false;
+  for (const auto& name : o.modalities) {
+    ModalityConfig mc;
+    mc.name = name;
+    const bool is_cloud = absl::StartsWith(name, "pcd");
+    if (is_cloud) {
+      if (!have_ae) {
+        if (o.ae_path.empty()) {
+          return absl::InvalidArgumentError(absl::StrCat(
+              "modality '", name,
+              "' is a point cloud: pass --ae with the stage-1 file"));
+        }
+        MDF_ASSIGN_OR_RETURN(ae, ReadAeFile(o.ae_path));
+        have_ae = true;
+        config.pcd.decoder_hidden_dim = ae.config["pcd"]["decoder_hidden_dim"];
+        config.pcd.decoder_time_dim = ae.config["pcd"]["decoder_time_dim"];
+        config.schedule.num_train_steps =
+            ae.config["schedule"]["num_train_steps"];
+      }
+      const nlohmann::json* found = nullptr;
+      for (const auto& m : ae.config["modalities"]) {
+        if (m["name"] == name) found = &m;
+      }
+      if (found == nullptr) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(o.ae_path, " has no autoencoder for '", name, "'"));
+      }
+      mc.kind = ModalityKind::kPointCloud;
+      mc.raw_dim = 3;
+      mc.feature_dim = (*found)["feature_dim"];
+      mc.num_points = (*found)["num_points"];
+      mc.cloud_center = (*found)["cloud_center"];
+      mc.cloud_scale = (*found)["cloud_scale"];
+    } else {
+      mc.kind = ModalityKind::kVector;
+      if (name == "action") {
+        mc.raw_dim = static_cast<int>(train[0].actions.row_size());
+      } else if (name == "reward") {
+        mc.raw_dim = 1;
+      } else {
+        MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(train[0], name));
+        mc.raw_dim = static_cast<int>(a->row_size());
+      }
+      mc.feature_dim = mc.raw_dim;
+    }
+    mc.mean.assign(mc.feature_dim, 0.0f);
+    mc.std.assign(mc.feature_dim, 1.0f);
+    config.modalities.push_back(mc);
+  }
+  MDF_RETURN_IF_ERROR(config.Validate());
+  const int M = config.num_modalities(), D = config.feature_dim();
+  const int K = config.schedule.num_train_steps;
+  const int T = config.transformer.t_max;
+  MDF_ASSIGN_OR_RETURN(
+      const NoiseSchedule schedule,
+      NoiseSchedule::SquaredCosine(K, config.schedule.max_beta));
+  const torch::Tensor alpha_bar = AlphaBarTensor(schedule).to(torch::kFloat32);
+
+  MdfNet net(config), ema(config);
+  if (have_ae) {
+    MDF_RETURN_IF_ERROR(LoadModuleTensors(ae.tensors, *net, {"mdf."}));
+    MDF_RETURN_IF_ERROR(LoadModuleTensors(ae.tensors, *ema, {"mdf."}));
+  }
+
+  // Latents once, then train-split statistics.
+  std::vector<EpisodeFeatures> train_f, valid_f;
+  for (const auto* split : {&train, &valid}) {
+    for (const Episode& e : *split) {
+      if (e.num_samples < T) {
+        spdlog::warn("mdf: skipping {} ({} frames < t_max {})", e.name,
+                     e.num_samples, T);
+        continue;
+      }
+      MDF_ASSIGN_OR_RETURN(EpisodeFeatures f, Featurize(e, config, net));
+      (split == &train ? train_f : valid_f).push_back(std::move(f));
+    }
+  }
+  if (train_f.empty()) {
+    return absl::FailedPreconditionError("mdf: no training episode >= t_max");
+  }
+  {
+    std::vector<torch::Tensor> raw, av;
+    for (const auto& f : train_f) {
+      raw.push_back(f.raw);
+      av.push_back(f.avail);
+    }
+    const torch::Tensor all = torch::cat(raw, 0), avail = torch::cat(av, 0);
+    for (int m = 0; m < M; ++m) {
+      const torch::Tensor rows = avail.select(1, m).nonzero().squeeze(1);
+      SetStats(
+          all.index_select(0, rows).narrow(1, config.feature_offset(m),
+                                           config.modalities[m].feature_dim),
+          &config.modalities[m]);
+    }
+  }
+  std::vector<float> mean_v, std_v;
+  for (const auto& mc : config.modalities) {
+    mean_v.insert(mean_v.end(), mc.mean.begin(), mc.mean.end());
+    std_v.insert(std_v.end(), mc.std.begin(), mc.std.end());
+  }
+  const torch::Tensor mean = ToTensor(mean_v, {D}), stdv = ToTensor(std_v, {D});
+  const WindowTable tw = BuildWindows(train_f, mean, stdv, T);
+  const WindowTable vw =
+      valid_f.empty() ? WindowTable{} : BuildWindows(valid_f, mean, stdv, T);
+  // dim → modality, for the per-cell reductions.
+  std::vector<int64_t> dim_mod;
+  for (int m = 0; m < M; ++m) {
+    dim_mod.insert(dim_mod.end(), config.modalities[m].feature_dim, m);
+  }
+  const torch::Tensor dim_to_mod = torch::tensor(dim_mod, torch::kInt64);
+  std::vector<float> inv_dims;
+  for (const auto& mc : config.modalities)
+    inv_dims.push_back(1.0f / mc.feature_dim);
+  const torch::Tensor cell_norm = ToTensor(inv_dims, {M});
+  const int action_index = config.ModalityIndex("action").ok()
+                               ? *config.ModalityIndex("action")
+                               : -1;
+  const torch::Tensor steps_t = torch::arange(T, torch::kInt64);
+
+  // Loss of a batch of windows (starts [B], lengths [B]) under `model`.
+  auto batch_loss = [&](MdfTransformer& model, const WindowTable& w,
+                        const torch::Tensor& starts,
+                        const torch::Tensor& lengths, const LevelDraw& draw,
+                        const torch::Tensor& eps) {
+    const int64_t B = starts.size(0);
+    const torch::Tensor rows = (starts.unsqueeze(1) + steps_t).view({-1});
+    const torch::Tensor x0 = w.feats.index_select(0, rows).view({B, T, D});
+    const torch::Tensor avail = w.avail.index_select(0, rows).view({B, T, M});
+    const torch::Tensor levels =
+        torch::where(avail, draw.levels, torch::full_like(draw.levels, K - 1));
+    const torch::Tensor ab =
+        alpha_bar.index_select(0, levels.view({-1})).view({B, T, M});
+    const torch::Tensor ab_dim = ab.index_select(2, dim_to_mod);  // [B,T,D]
+    const torch::Tensor avail_dim = avail.index_select(2, dim_to_mod);
+    const torch::Tensor clean =
+        torch::where(avail_dim, x0, torch::zeros_like(x0));
+    const torch::Tensor xk = ab_dim.sqrt() * clean + (1 - ab_dim).sqrt() * eps;
+    const torch::Tensor eps_hat = model(xk, levels, lengths);
+    const torch::Tensor se = (eps_hat - eps).square();  // [B, T, D]
+    const torch::Tensor cell =
+        torch::zeros({B, T, M}).index_add_(2, dim_to_mod, se) * cell_norm;
+    const torch::Tensor mask = (draw.loss & avail).to(torch::kFloat32);
+    return (cell * mask).sum() / mask.sum().clamp_min(1.0);
+  };
+
+  LoopHooks hooks;
+  const int64_t B = o.optim.batch_size;
+  hooks.train_loss = [&] {
+    const torch::Tensor pick =
+        torch::randint(tw.starts.size(0), {B}, torch::kInt64);
+    const torch::Tensor starts = tw.starts.index_select(0, pick);
+    torch::Tensor lengths = torch::full({B}, T, torch::kInt64);
+    if (o.short_window_fraction > 0 && T > 2) {
+      const torch::Tensor short_len = torch::randint(2, T, {B}, torch::kInt64);
+      lengths = torch::where(torch::rand({B}) < o.short_window_fraction,
+                             short_len, lengths);
+    }
+    const LevelDraw draw =
+        DrawLevels(o.level_sampler, B, T, M, K, action_index, lengths);
+    return batch_loss(net->mdf, tw, starts, lengths, draw,
+                      torch::randn({B, T, D}));
+  };
+  // Fixed validation windows, levels and noise (RunLoop reseeds after).
+  torch::Tensor v_starts, v_lengths, v_eps;
+  LevelDraw v_draw;
+  if (vw.starts.defined() && vw.starts.size(0) > 0) {
+    torch::manual_seed(o.optim.seed + 1);
+    const int64_t nv = std::min<int64_t>(256, vw.starts.size(0));
+    v_starts = vw.starts.index_select(
+        0, torch::linspace(0, vw.starts.size(0) - 1, nv).to(torch::kInt64));
+    v_lengths = torch::full({nv}, T, torch::kInt64);
+    v_draw = DrawLevels(o.level_sampler, nv, T, M, K, action_index, v_lengths);
+    v_eps = torch::randn({nv, T, D});
+  }
+  hooks.valid_loss = [&]() -> double {
+    if (!v_starts.defined()) return std::numeric_limits<double>::quiet_NaN();
+    torch::NoGradGuard no_grad;
+    return batch_loss(ema->mdf, vw, v_starts, v_lengths, v_draw, v_eps)
+        .item<double>();
+  };
+  spdlog::info(
+      "mdf: {} train windows ({} episodes), {} valid windows; D={} M={} "
+      "d_model={} layers={}",
+      tw.starts.size(0), train_f.size(),
+      vw.starts.defined() ? vw.starts.size(0) : 0, D, M,
+      config.transformer.d_model, config.transformer.num_layers);
+  MDF_ASSIGN_OR_RETURN(
+      TrainReport report,
+      RunLoop("mdf", o.optim, TrainableParams(*net->mdf),
+              TrainableParams(*ema->mdf), CheckpointPath(o.out_path), hooks));
+  report.num_train_windows = tw.starts.size(0);
+
+  config.provenance = {
+      {"stage", "mdf"},
+      {"trainer", "mdf_train (libtorch " TORCH_VERSION ")"},
+      {"data", o.data_path},
+      {"train_episodes", train_f.size()},
+      {"valid_episodes", valid_f.size()},
+      {"train_windows", report.num_train_windows},
+      {"seed", o.optim.seed},
+      {"steps", report.steps},
+      {"batch_size", o.optim.batch_size},
+      {"lr", o.optim.lr},
+      {"warmup_steps", o.optim.warmup_steps},
+      {"weight_decay", o.optim.weight_decay},
+      {"ema_decay", o.optim.ema_decay},
+      {"level_sampler", o.level_sampler == LevelSamplerKind::kIidUniform
+                            ? "iid_uniform"
+                            : "binary_mask"},
+      {"short_window_fraction", o.short_window_fraction},
+      {"weights", "ema"},
+      {"train_loss", report.train_loss},
+      {"valid_loss", std::isfinite(report.valid_loss)
+                         ? nlohmann::json(report.valid_loss)
+                         : nlohmann::json(nullptr)},
+      {"ae", o.ae_path},
+      {"ae_provenance",
+       have_ae ? ae.config.value("provenance", nlohmann::json::object())
+               : nlohmann::json(nullptr)}};
+  const TensorMap tensors = ModuleTensors(*ema);
+  MDF_RETURN_IF_ERROR(WriteModelFile(o.out_path, config, tensors));
+
+  // Nominal anomaly-score statistics with the Eigen engine, on valid
+  // windows that have every cell (start >= 1: token 0's action exists).
+  if (o.nominal_windows > 0 && vw.starts.defined() && vw.starts.size(0) > 0) {
+    MDF_ASSIGN_OR_RETURN(auto model, Model::Load(o.out_path));
+    std::vector<std::vector<double>> per_mod(M);
+    ForwardWorkspace ws;
+    const int64_t nw = vw.starts.size(0);
+    for (int i = 0; i < o.nominal_windows; ++i) {
+      const int64_t s = vw.starts[(i * 7919) % nw].item<int64_t>();
+      const torch::Tensor av = vw.avail.narrow(0, s, T);
+      if (!av.all().item<bool>()) continue;
+      AnomalySpec spec;
+      spec.num_timesteps = T;
+      spec.values = ToVector(vw.feats.narrow(0, s, T));
+      spec.seed = o.optim.seed + i;
+      MDF_ASSIGN_OR_RETURN(auto job, AnomalyJob::Create(*model, spec));
+      MDF_RETURN_IF_ERROR(RunJob(*model, *job, &ws));
+      for (int c = 0; c < T * M; ++c) {
+        per_mod[c % M].push_back(job->result().scores[c]);
+      }
+    }
+    bool any = false;
+    for (int m = 0; m < M; ++m) {
+      if (per_mod[m].size() < 2) continue;
+      const double mu =
+          std::accumulate(per_mod[m].begin(), per_mod[m].end(), 0.0) /
+          per_mod[m].size();
+      double var = 0;
+      for (double v : per_mod[m]) var += (v - mu) * (v - mu);
+      const double sd = std::sqrt(var / per_mod[m].size());
+      config.modalities[m].anomaly_nominal =
+          NominalScore{mu, std::max(sd, 1e-9)};
+      any = true;
+    }
+    if (any) MDF_RETURN_IF_ERROR(WriteModelFile(o.out_path, config, tensors));
+  }
+  spdlog::info("mdf: wrote {} ({} steps, train loss {:.4f}, valid {:.4f})",
+               o.out_path, report.steps, report.train_loss, report.valid_loss);
+  return report;
+}
+
+}  // namespace
+
+void SetTorchThreads(int threads) {
+  // OpenBLAS reads the variable when it loads, so also set it directly when
+  // the library is linked in (weak symbol: absent otherwise).
+  setenv("OPENBLAS_NUM_THREADS", "1", /*overwrite=*/1);
+  if (openblas_set_num_threads != nullptr) openblas_set_num_threads(1);
+  torch::set_num_threads(std::max(1, threads));
+}
+
+absl::StatusOr<TrainReport> TrainAutoencoder(const AeOptions& options) {
+  return TorchGuard<TrainReport>("mdf_train ae",
+                                 [&] { return TrainAutoencoderImpl(options); });
+}
+
+absl::StatusOr<TrainReport> TrainMdf(const MdfOptions& options) {
+  return TorchGuard<TrainReport>("mdf_train mdf",
+                                 [&] { return TrainMdfImpl(options); });
+}
+
+}  // namespace mdf::train

@@ -1,0 +1,116 @@
+// The two training stages of MDF (issue 3 item 3), torch-free API (the
+// implementation in trainer.cc uses libtorch and catches its exceptions;
+// every error comes back as absl::Status).
+//
+// Stage 1, TrainAutoencoder: one PointNet encoder + point-wise diffusion
+// decoder per point-cloud modality (pcd_partial, pcd_full), trained as a
+// diffusion autoencoder (Luo & Hu 2021): z = enc(cloud), one level
+// k ~ U{0..K-1} per cloud, ε-MSE of dec(x^k, z, k) on a random subset of
+// points. Output: a safetensors file with the pcd.<name>.* tensors and
+// `__metadata__` {"format": "mdf_ae", "format_version": "1", "config":
+// {"pcd", "schedule", "modalities": [{name, feature_dim, num_points,
+// cloud_center, cloud_scale}], "provenance"}}.
+//
+// Stage 2, TrainMdf: frozen encoders from the stage-1 file; latents of every
+// frame precomputed once; normalization stats (per-dim mean/std of vectors
+// and latents) from the train split; windows of length T of the demos with
+// token t holding obs[t] and actions[t-1] (token 0 of an episode has no
+// action: unavailable); per-cell levels from a LevelSampler; unavailable
+// cells at level K-1 holding pure noise and excluded from the loss; loss =
+// mean over available cells of the cell's mean squared ε error (each cell
+// weighs the same whatever its dim). AdamW, linear warmup then cosine decay
+// to 10 % of the peak LR, EMA of the weights (exported), validation loss of
+// the EMA weights on fixed valid windows/levels/noise, checkpoint every N
+// steps (+ resume), and after training per-modality nominal anomaly-score
+// stats (Eigen engine, sweeping, on valid windows) written into the model
+// file so the server can z-score.
+//
+// Threads: torch uses `threads` intra-op threads; call SetTorchThreads.
+#ifndef MDF_MODEL_TRAIN_TRAINER_H_
+#define MDF_MODEL_TRAIN_TRAINER_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "model/config.h"
+
+namespace mdf::train {
+
+// How stage 2 picks the noise level of each cell.
+enum class LevelSamplerKind {
+  // MDF: every cell i.i.d. uniform in {0..K-1}.
+  kIidUniform,
+  // Binary-mask baseline: observations (and past actions) clean at level 0,
+  // the future actions (t >= a random split h in [1, T-1]) share one
+  // uniform level; only those cells are in the loss.
+  kBinaryMask,
+};
+
+struct OptimOptions {
+  int steps = 2000;
+  int batch_size = 128;
+  double lr = 1e-3;            // Peak learning rate.
+  int warmup_steps = 100;      // Linear warmup from 0.
+  double weight_decay = 1e-4;  // AdamW (decoupled).
+  double ema_decay = 0.999;    // Upper bound; warmed up as (1+s)/(10+s).
+  double grad_clip = 1.0;      // Global L2 norm; <= 0 disables.
+  int checkpoint_every = 500;  // Steps; <= 0 disables.
+  bool resume = false;         // Continue from <out>.ckpt if it exists.
+  int eval_every = 250;        // Steps between validation losses.
+  bool progress = true;        // One-line progress bar on stderr.
+  uint64_t seed = 0;
+};
+
+struct AeOptions {
+  std::string data_path;  // HDF5 (DESIGN.md §5).
+  std::string out_path;   // ae.safetensors.
+  std::vector<std::string> modalities = {"pcd_partial", "pcd_full"};
+  int latent_dim = 64;
+  PcdConfig pcd;               // Decoder sizes.
+  int num_train_steps = 1000;  // K, shared with the MDF.
+  int decoder_points = 256;    // Points per cloud in the decoder loss.
+  int max_frames = 20000;      // Clouds kept in memory per modality.
+  OptimOptions optim;
+};
+
+struct MdfOptions {
+  std::string data_path;
+  std::string ae_path;   // Stage-1 output; empty if no point-cloud modality.
+  std::string out_path;  // model.safetensors.
+  // Model order. Names map to the dataset: "action" = /actions,
+  // "reward" = /rewards, anything else = /obs/<name>; point clouds need the
+  // stage-1 autoencoder.
+  std::vector<std::string> modalities = {"pcd_partial", "pcd_full", "wrench",
+                                         "action",      "proprio",  "reward"};
+  TransformerConfig transformer;
+  LevelSamplerKind level_sampler = LevelSamplerKind::kIidUniform;
+  // Fraction of training windows shorter than t_max (uniform in
+  // [2, t_max - 1]), so every T <= t_max is seen.
+  double short_window_fraction = 0.2;
+  int default_sampling_steps = 50;
+  int nominal_windows = 32;  // Valid windows for anomaly stats; 0 = skip.
+  OptimOptions optim;
+};
+
+struct TrainReport {
+  int steps = 0;            // Total steps done (including resumed).
+  double train_loss = 0.0;  // EMA-smoothed training loss at the end.
+  double valid_loss = 0.0;  // Last validation loss (NaN if no valid).
+  double seconds = 0.0;     // Wall time of this call.
+  double steps_per_second = 0.0;
+  int64_t num_train_windows = 0;  // MDF: windows; AE: clouds.
+};
+
+// Sets torch's intra-op threads and OPENBLAS_NUM_THREADS=1 (two thread pools
+// on two cores oversubscribe, TOOLCHAIN.md). Call before any training.
+void SetTorchThreads(int threads);
+
+absl::StatusOr<TrainReport> TrainAutoencoder(const AeOptions& options);
+absl::StatusOr<TrainReport> TrainMdf(const MdfOptions& options);
+
+}  // namespace mdf::train
+
+#endif  // MDF_MODEL_TRAIN_TRAINER_H_

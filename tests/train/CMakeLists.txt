@@ -1,0 +1,41 @@
+# Tests of model/train/ (the libtorch trainer). Everything but the golden
+# check needs MDF_BUILD_TRAINING (Torch + libhdf5 found).
+
+# The Eigen engine against torch-made goldens in tests/testdata/ (no torch
+# needed; regenerate with `mdf_train golden --out_dir tests/testdata`).
+if(TARGET mdf_model AND EXISTS ${PROJECT_SOURCE_DIR}/tests/testdata/tiny_golden.json)
+  mdf_add_test(golden_parity_test SOURCES golden_parity_test.cc
+    DEPS mdf::mdf_model mdf::mdf_common_testing nlohmann_json::nlohmann_json
+    LABELS parity)
+endif()
+
+if(MDF_BUILD_TRAINING AND TARGET mdf_train_data)
+  find_package(HDF5 COMPONENTS C REQUIRED)
+  mdf_add_test(h5_dataset_test SOURCES h5_dataset_test.cc
+    DEPS mdf::mdf_train_data mdf::mdf_common_testing ${HDF5_C_LIBRARIES}
+    LABELS unit)
+  target_include_directories(h5_dataset_test SYSTEM PRIVATE ${HDF5_INCLUDE_DIRS})
+  mdf_add_test(synth_test SOURCES synth_test.cc
+    DEPS mdf::mdf_train_data mdf::mdf_common_testing LABELS unit)
+endif()
+
+if(MDF_BUILD_TRAINING AND TARGET mdf_train)
+  mdf_add_test(parity_test SOURCES parity_test.cc
+    DEPS mdf::mdf_train mdf::mdf_model mdf::mdf_common_testing
+    LABELS parity TIMEOUT 300)
+endif()
+
+if(MDF_BUILD_TRAINING AND TARGET mdf_train)
+  # Trains a small MDF inside the test: a few minutes on 2 cores.
+  mdf_add_test(learning_test SOURCES learning_test.cc
+    DEPS mdf::mdf_train mdf::mdf_train_data mdf::mdf_model
+         mdf::mdf_common_testing
+    LABELS "slow;learning" TIMEOUT 3600)
+endif()
+
+if(MDF_BUILD_TRAINING AND TARGET mdf_train)
+  mdf_add_test(trainer_test SOURCES trainer_test.cc
+    DEPS mdf::mdf_train mdf::mdf_train_data mdf::mdf_model
+         mdf::mdf_common_testing
+    LABELS unit)
+endif()

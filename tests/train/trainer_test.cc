@@ -1,0 +1,160 @@
+// End-to-end smoke of both training stages on a tiny synthetic dataset:
+// files are produced, load into the Eigen engine, carry provenance and
+// normalization, checkpoints resume, and errors are clear statuses.
+#include "model/train/trainer.h"
+
+#include <filesystem>
+#include <string>
+
+#include "common/status_matchers.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "model/model.h"
+#include "model/train/synth.h"
+
+namespace mdf::train {
+namespace {
+
+using ::mdf::testing::IsOk;
+using ::mdf::testing::StatusIs;
+using ::testing::HasSubstr;
+
+class TrainerTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    SetTorchThreads(1);
+    data_ = ::testing::TempDir() + "/trainer_test.h5";
+    SynthOptions so;
+    so.num_episodes = 6;
+    so.episode_length = 12;
+    so.num_points = 256;
+    so.seed = 1;
+    so.valid_fraction = 0.34;
+    ASSERT_THAT(WriteSynthDataset(data_, so), IsOk());
+  }
+
+  static AeOptions Ae(const std::string& out) {
+    AeOptions o;
+    o.data_path = data_;
+    o.out_path = ::testing::TempDir() + "/" + out;
+    o.latent_dim = 8;
+    o.pcd.decoder_hidden_dim = 16;
+    o.pcd.decoder_time_dim = 8;
+    o.decoder_points = 32;
+    o.optim.steps = 3;
+    o.optim.batch_size = 2;
+    o.optim.warmup_steps = 1;
+    o.optim.progress = false;
+    o.optim.checkpoint_every = 0;
+    return o;
+  }
+
+  static MdfOptions Mdf(const std::string& ae, const std::string& out) {
+    MdfOptions o;
+    o.data_path = data_;
+    o.ae_path = ae;
+    o.out_path = ::testing::TempDir() + "/" + out;
+    o.transformer.d_model = 16;
+    o.transformer.num_layers = 1;
+    o.transformer.num_heads = 2;
+    o.transformer.d_ff = 32;
+    o.transformer.t_max = 6;
+    o.transformer.noise_embed_dim = 8;
+    o.transformer.noise_hidden_dim = 4;
+    o.nominal_windows = 2;
+    o.optim.steps = 6;
+    o.optim.batch_size = 8;
+    o.optim.warmup_steps = 2;
+    o.optim.eval_every = 3;
+    o.optim.checkpoint_every = 3;
+    o.optim.progress = false;
+    return o;
+  }
+
+  static std::string data_;
+};
+
+std::string TrainerTest::data_;
+
+TEST_F(TrainerTest, BothStagesProduceAServableModelWithProvenance) {
+  const AeOptions ae = Ae("ae.safetensors");
+  auto ae_report = TrainAutoencoder(ae);
+  ASSERT_THAT(ae_report, IsOk());
+  EXPECT_EQ(ae_report->steps, 3);
+  const MdfOptions mo = Mdf(ae.out_path, "model.safetensors");
+  auto report = TrainMdf(mo);
+  ASSERT_THAT(report, IsOk());
+  EXPECT_EQ(report->steps, 6);
+  EXPECT_TRUE(std::isfinite(report->valid_loss));
+  EXPECT_TRUE(std::filesystem::exists(mo.out_path + ".ckpt"));
+
+  auto model = Model::Load(mo.out_path);
+  ASSERT_THAT(model, IsOk());
+  const ModelConfig& c = (*model)->config();
+  ASSERT_EQ(c.num_modalities(), 6);
+  EXPECT_EQ(c.modalities[0].name, "pcd_partial");
+  EXPECT_EQ(c.modalities[0].feature_dim, 8);
+  EXPECT_EQ(c.modalities[0].num_points, 256);
+  EXPECT_EQ(c.modalities[3].name, "action");
+  EXPECT_EQ(c.feature_dim(), 8 + 8 + 6 + 6 + 16 + 1);
+  // Train-split statistics, not identity: the EE x position is near 0.5 m.
+  EXPECT_NEAR(c.modalities[4].mean[0], 0.5, 0.1);
+  EXPECT_EQ(c.provenance.at("data"), data_);
+  EXPECT_EQ(c.provenance.at("steps"), 6);
+  EXPECT_EQ(c.provenance.at("level_sampler"), "iid_uniform");
+  EXPECT_EQ(c.provenance.at("ae_provenance").at("steps"), 3);
+  EXPECT_EQ(c.env.at("task"), "synthetic_peg_insertion");
+  EXPECT_TRUE(c.modalities[2].anomaly_nominal.has_value());
+}
+
+TEST_F(TrainerTest, ResumeContinuesFromTheCheckpoint) {
+  const AeOptions ae = Ae("ae_resume.safetensors");
+  ASSERT_THAT(TrainAutoencoder(ae), IsOk());
+  MdfOptions mo = Mdf(ae.out_path, "resume.safetensors");
+  ASSERT_THAT(TrainMdf(mo), IsOk());  // 6 steps, checkpoint at 6.
+  mo.optim.steps = 9;
+  mo.optim.resume = true;
+  auto report = TrainMdf(mo);
+  ASSERT_THAT(report, IsOk());
+  EXPECT_EQ(report->steps, 9);
+  auto model = Model::Load(mo.out_path);
+  ASSERT_THAT(model, IsOk());
+  EXPECT_EQ((*model)->config().provenance.at("steps"), 9);
+}
+
+TEST_F(TrainerTest, BinaryMaskBaselineTrainsWithoutPointClouds) {
+  MdfOptions mo = Mdf("", "binary.safetensors");
+  mo.modalities = {"wrench", "action", "proprio", "reward"};
+  mo.level_sampler = LevelSamplerKind::kBinaryMask;
+  auto report = TrainMdf(mo);
+  ASSERT_THAT(report, IsOk());
+  auto model = Model::Load(mo.out_path);
+  ASSERT_THAT(model, IsOk());
+  EXPECT_EQ((*model)->config().provenance.at("level_sampler"), "binary_mask");
+}
+
+TEST_F(TrainerTest, ErrorsNameTheProblem) {
+  MdfOptions mo = Mdf("", "err.safetensors");
+  EXPECT_THAT(TrainMdf(mo),
+              StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("--ae")));
+  mo.modalities = {"wrench", "no_such_sensor"};
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound,
+                                     HasSubstr("obs/no_such_sensor")));
+  mo.data_path = ::testing::TempDir() + "/missing.h5";
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound));
+  AeOptions ae = Ae("err_ae.safetensors");
+  ae.modalities = {"wrench"};
+  EXPECT_THAT(TrainAutoencoder(ae), StatusIs(absl::StatusCode::kInvalidArgument,
+                                             HasSubstr("[L, N, 3]")));
+  // A model file is not an autoencoder file.
+  const AeOptions ae_ok = Ae("err_ok_ae.safetensors");
+  ASSERT_THAT(TrainAutoencoder(ae_ok), IsOk());
+  const MdfOptions ok = Mdf(ae_ok.out_path, "err_ok.safetensors");
+  ASSERT_THAT(TrainMdf(ok), IsOk());
+  mo = Mdf(ok.out_path, "err2.safetensors");
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("mdf_train ae")));
+}
+
+}  // namespace
+}  // namespace mdf::train
