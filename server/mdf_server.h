@@ -32,7 +32,6 @@ namespace mdf::serving {
 // SERVING while the process answers (liveness).
 inline constexpr char kLivenessHealthService[] = "liveness";
 
-
 struct MdfServerOptions {
   std::string grpc_address = "0.0.0.0:50051";
   // host:port of the Prometheus endpoint; empty = no HTTP endpoint.
