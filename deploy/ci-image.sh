@@ -52,8 +52,21 @@ start=$(date +%s)
 podman build --pull=never -f "$root/deploy/Dockerfile" -t "$image" "$root"
 echo "ci-image: built in $(( $(date +%s) - start )) s; size $(podman image inspect "$image" --format '{{.Size}}' | awk '{printf "%.1f MB", $1/1e6}')"
 
+# The image serves the bundled models/. While no trained model is bundled
+# (issue 6), mount a generated untrained one so the container can be checked.
+mounts=()
+if ! compgen -G "$root/models/*/*/model.safetensors" >/dev/null; then
+  repo="$conf_dir/models"
+  mkdir -p "$repo/untrained_reference/1"
+  "$build_dir/model/mdf_model_tool" make-random --config reference --seed 1 \
+    --out "$repo/untrained_reference/1/model.safetensors" >/dev/null
+  chmod -R a+rX "$conf_dir"
+  mounts=(-v "$repo:/opt/mdf/models:ro")
+  echo "ci-image: no bundled model yet; mounting an untrained one"
+fi
+
 podman rm -f "$name" >/dev/null 2>&1 || true
-podman run -d --name "$name" \
+podman run -d --name "$name" "${mounts[@]}" \
   -p "127.0.0.1:${grpc_port}:50051" -p "127.0.0.1:${metrics_port}:9464" \
   -e MDF_EXTRA_FLAGS="--drain_deadline_s=${drain_s}" "$image" >/dev/null
 
