@@ -49,7 +49,7 @@ fi
 
 echo "ci-image: building $image"
 start=$(date +%s)
-podman build --pull=never -f "$root/deploy/Dockerfile" -t "$image" "$root"
+podman build --pull=never --format docker -f "$root/deploy/Dockerfile" -t "$image" "$root"
 echo "ci-image: built in $(( $(date +%s) - start )) s; size $(podman image inspect "$image" --format '{{.Size}}' | awk '{printf "%.1f MB", $1/1e6}')"
 
 # The image serves the bundled models/. While no trained model is bundled
