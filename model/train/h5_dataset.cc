@@ -13,6 +13,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
 #include "common/status_macros.h"
 
 namespace mdf::train {
@@ -548,6 +549,41 @@ absl::StatusOr<Episode> H5DatasetReader::ReadEpisode(
     return absl::DataLossError(absl::StrCat(path_, ": ", valid.message()));
   }
   return e;
+}
+
+absl::StatusOr<DatasetEpisodes> ReadDatasetShards(
+    const std::string& paths_csv) {
+  DatasetEpisodes out;
+  for (absl::string_view p :
+       absl::StrSplit(paths_csv, ',', absl::SkipEmpty())) {
+    out.paths.emplace_back(p);
+  }
+  if (out.paths.empty()) {
+    return absl::InvalidArgumentError("no dataset file given");
+  }
+  const bool sharded = out.paths.size() > 1;
+  for (size_t i = 0; i < out.paths.size(); ++i) {
+    MDF_ASSIGN_OR_RETURN(std::unique_ptr<H5DatasetReader> reader,
+                         H5DatasetReader::Open(out.paths[i]));
+    if (i == 0) {
+      out.env_json = reader->env_json();
+      out.modalities_json = reader->modalities_json();
+    } else if (reader->env_json() != out.env_json) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          out.paths[i], ": its /data env attribute differs from ", out.paths[0],
+          "'s; shards must come from one cell configuration"));
+    }
+    for (auto [names, episodes] :
+         {std::pair{&reader->train_names(), &out.train},
+          std::pair{&reader->valid_names(), &out.valid}}) {
+      for (const std::string& name : *names) {
+        MDF_ASSIGN_OR_RETURN(Episode e, reader->ReadEpisode(name));
+        if (sharded) e.name = absl::StrCat(i, "/", e.name);
+        episodes->push_back(std::move(e));
+      }
+    }
+  }
+  return out;
 }
 
 }  // namespace mdf::train

@@ -125,6 +125,21 @@ class H5DatasetReader {
   std::vector<std::string> valid_;
 };
 
+// The train and valid episodes of one dataset, or of several shards of one
+// collection given as "a.h5,b.h5,..." (e.g. one file per index of the
+// Kubernetes Indexed Job deploy/k8s/jobs/collect-job.yaml). With several
+// files, episode names become "<file index>/<name>" so they stay unique.
+// Every shard must carry the same /data env attribute (same cell, rates and
+// preprocessing), else FAILED_PRECONDITION naming the shard.
+struct DatasetEpisodes {
+  std::vector<std::string> paths;
+  std::string env_json;         // of the first shard (all are equal)
+  std::string modalities_json;  // of the first shard
+  std::vector<Episode> train;
+  std::vector<Episode> valid;
+};
+absl::StatusOr<DatasetEpisodes> ReadDatasetShards(const std::string& paths_csv);
+
 }  // namespace mdf::train
 
 #endif  // MDF_MODEL_TRAIN_H5_DATASET_H_

@@ -21,7 +21,9 @@
 #include "model/train/trainer.h"
 
 // Common.
-ABSL_FLAG(std::string, data, "", "Input HDF5 dataset (ae, mdf).");
+ABSL_FLAG(std::string, data, "",
+          "Input HDF5 dataset (ae, mdf); several shards of one collection "
+          "as a,b,c.");
 ABSL_FLAG(std::string, out, "",
           "Output: .h5 (synth), ae.safetensors (ae), model.safetensors (mdf). "
           "Checkpoints go to <out>.ckpt.");

@@ -239,16 +239,6 @@ void CopyParams(const std::vector<torch::Tensor>& from,
 
 // --------------------------------------------------------------- datasets
 
-absl::StatusOr<std::vector<Episode>> ReadEpisodes(
-    const H5DatasetReader& reader, const std::vector<std::string>& names) {
-  std::vector<Episode> out;
-  for (const auto& n : names) {
-    MDF_ASSIGN_OR_RETURN(Episode e, reader.ReadEpisode(n));
-    out.push_back(std::move(e));
-  }
-  return out;
-}
-
 // Where a modality's raw values live in an episode.
 absl::StatusOr<const FloatArray*> ObsArray(const Episode& e,
                                            const std::string& name) {
@@ -308,11 +298,9 @@ absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
   if (o.modalities.empty()) {
     return absl::InvalidArgumentError("ae: no point-cloud modality given");
   }
-  MDF_ASSIGN_OR_RETURN(auto reader, H5DatasetReader::Open(o.data_path));
-  MDF_ASSIGN_OR_RETURN(std::vector<Episode> train,
-                       ReadEpisodes(*reader, reader->train_names()));
-  MDF_ASSIGN_OR_RETURN(std::vector<Episode> valid,
-                       ReadEpisodes(*reader, reader->valid_names()));
+  MDF_ASSIGN_OR_RETURN(DatasetEpisodes data, ReadDatasetShards(o.data_path));
+  std::vector<Episode> train = std::move(data.train);
+  std::vector<Episode> valid = std::move(data.valid);
   if (train.empty()) {
     return absl::FailedPreconditionError(
         absl::StrCat(o.data_path, ": no training episodes"));
@@ -452,7 +440,7 @@ absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
         {"num_train_steps", o.num_train_steps},
         {"max_beta", config.schedule.max_beta}}},
       {"modalities", mods},
-      {"env", ParseOrString(reader->env_json())},
+      {"env", ParseOrString(data.env_json)},
       {"provenance",
        {{"stage", "ae"},
         {"data", o.data_path},
@@ -628,11 +616,9 @@ LevelDraw DrawLevels(LevelSamplerKind kind, int64_t B, int64_t T, int64_t M,
 }
 
 absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
-  MDF_ASSIGN_OR_RETURN(auto reader, H5DatasetReader::Open(o.data_path));
-  MDF_ASSIGN_OR_RETURN(std::vector<Episode> train,
-                       ReadEpisodes(*reader, reader->train_names()));
-  MDF_ASSIGN_OR_RETURN(std::vector<Episode> valid,
-                       ReadEpisodes(*reader, reader->valid_names()));
+  MDF_ASSIGN_OR_RETURN(DatasetEpisodes data, ReadDatasetShards(o.data_path));
+  std::vector<Episode> train = std::move(data.train);
+  std::vector<Episode> valid = std::move(data.valid);
   if (train.empty()) {
     return absl::FailedPreconditionError(
         absl::StrCat(o.data_path, ": no training episodes"));
@@ -643,7 +629,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   ModelConfig config;
   config.transformer = o.transformer;
   config.default_sampling_steps = o.default_sampling_steps;
-  config.env = ParseOrString(reader->env_json());
+  config.env = ParseOrString(data.env_json);
   if (config.env.is_object() && config.env.contains("control_rate_hz") &&
       config.env["control_rate_hz"].is_number()) {
     config.control_rate_hz = config.env["control_rate_hz"].get<double>();

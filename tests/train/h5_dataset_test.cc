@@ -184,5 +184,49 @@ TEST(H5DatasetTest, ReaderAcceptsOtherWritersConventions) {
   EXPECT_THAT(ep->dones, ElementsAre(0, 1));  // Synthesized: last frame.
 }
 
+void WriteShard(const std::string& path, const std::string& env, float base) {
+  auto writer = H5DatasetWriter::Create(path, env, "[]");
+  ASSERT_THAT(writer, IsOk());
+  ASSERT_THAT((*writer)->WriteEpisode(MakeEpisode("demo_0", 4, base)), IsOk());
+  ASSERT_THAT((*writer)->WriteEpisode(MakeEpisode("demo_1", 3, base + 1)),
+              IsOk());
+  ASSERT_THAT((*writer)->Close({"demo_0"}, {"demo_1"}), IsOk());
+}
+
+TEST(ReadDatasetShardsTest, ShardsReadTogetherWithUniqueNames) {
+  const std::string a = TempPath("shard_a.h5");
+  const std::string b = TempPath("shard_b.h5");
+  WriteShard(a, R"({"task":"t"})", 1.0f);
+  WriteShard(b, R"({"task":"t"})", 5.0f);
+
+  auto one = ReadDatasetShards(a);
+  ASSERT_THAT(one, IsOk());
+  ASSERT_EQ(one->train.size(), 1u);
+  EXPECT_EQ(one->train[0].name, "demo_0");  // single file: names unchanged
+
+  auto both = ReadDatasetShards(a + "," + b);
+  ASSERT_THAT(both, IsOk());
+  ASSERT_EQ(both->train.size(), 2u);
+  ASSERT_EQ(both->valid.size(), 2u);
+  EXPECT_EQ(both->train[0].name, "0/demo_0");
+  EXPECT_EQ(both->train[1].name, "1/demo_0");
+  EXPECT_EQ(both->valid[1].name, "1/demo_1");
+  // The second shard's data, not a second copy of the first.
+  EXPECT_EQ(both->train[1].actions.data[0], 5.0f);
+  EXPECT_EQ(both->env_json, R"({"task":"t"})");
+}
+
+TEST(ReadDatasetShardsTest, RejectsShardsFromDifferentCells) {
+  const std::string a = TempPath("shard_env_a.h5");
+  const std::string b = TempPath("shard_env_b.h5");
+  WriteShard(a, R"({"task":"t","clearance":0.0005})", 1.0f);
+  WriteShard(b, R"({"task":"t","clearance":0.0002})", 1.0f);
+  EXPECT_THAT(ReadDatasetShards(a + "," + b),
+              StatusIs(absl::StatusCode::kFailedPrecondition,
+                       HasSubstr("shard_env_b.h5")));
+  EXPECT_THAT(ReadDatasetShards(""),
+              StatusIs(absl::StatusCode::kInvalidArgument));
+}
+
 }  // namespace
 }  // namespace mdf::train
