@@ -30,9 +30,10 @@ function(mdf_add_executable name)
   mdf_target_warnings(${name})
 endfunction()
 
-# mdf_add_test(name SOURCES ... [DEPS ...] [LABELS unit|parity|integration|slow]
+# mdf_add_test(name SOURCES ... [DEPS ...] [LABELS unit|parity|integration|slow|learning]
 #              [TIMEOUT seconds])
-# One GoogleTest binary; every TEST in it becomes a ctest test carrying LABELS.
+# One GoogleTest binary; every TEST in it becomes a ctest test carrying LABELS
+# (one label: gtest_discover_tests flattens a list into separate properties).
 function(mdf_add_test name)
   cmake_parse_arguments(ARG "" "TIMEOUT" "SOURCES;DEPS;LABELS" ${ARGN})
   if(NOT ARG_LABELS)

@@ -91,6 +91,19 @@ echo "$metrics" | grep -q '^mdf_request_duration_seconds_count' || {
   echo "ci-image: /metrics lacks mdf_request_duration_seconds"; exit 1; }
 echo "ci-image: /metrics ok ($(echo "$metrics" | grep -c '^mdf_') mdf_ samples)"
 
+# The robot side as the compose stack runs it: the sim image's closed-loop
+# runner against the served container, one short episode over StreamControl.
+if [[ "${MDF_CI_SIM_IMAGE:-1}" == 1 ]]; then
+  sim_image=localhost/mdf-sim:ci
+  start=$(date +%s)
+  podman build --pull=never --format docker -f "$root/deploy/Dockerfile.sim" -t "$sim_image" "$root"
+  echo "ci-image: sim image built in $(( $(date +%s) - start )) s; size $(podman image inspect "$sim_image" --format '{{.Size}}' | awk '{printf "%.1f MB", $1/1e6}')"
+  podman run --rm --network host "$sim_image" --server="127.0.0.1:${grpc_port}" \
+    --episodes=1 --seed=1000 --steps=5 | tee "$conf_dir/sim.out"
+  grep -q '^success ' "$conf_dir/sim.out" || { echo "ci-image: sim-client printed no summary"; exit 1; }
+  echo "ci-image: sim-client episode against the container ok"
+fi
+
 echo "ci-image: SIGTERM"
 start=$(date +%s)
 podman stop -t $((drain_s + 5)) "$name" >/dev/null

@@ -15,7 +15,8 @@ declare -A group
 group[build]="build-essential cmake ninja-build pkg-config git ccache clang-format
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   libabsl-dev libeigen3-dev nlohmann-json3-dev libspdlog-dev prometheus-cpp-dev
-  libssl-dev libgtest-dev libgmock-dev libbenchmark-dev curl ca-certificates"
+  libssl-dev openssl libgtest-dev libgmock-dev libbenchmark-dev curl
+  ca-certificates"
 group[sim]="libbullet-dev libbullet-extras-dev liburdfdom-dev libpcl-dev
   libhdf5-dev libpng-dev"
 # libopenblas0-pthread: without it libtorch silently falls back to reference

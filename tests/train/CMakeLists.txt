@@ -26,11 +26,12 @@ if(MDF_BUILD_TRAINING AND TARGET mdf_train)
 endif()
 
 if(MDF_BUILD_TRAINING AND TARGET mdf_train)
-  # Trains a small MDF inside the test: a few minutes on 2 cores.
+  # Trains a small MDF inside the test (~5-17 min on 2 cores): label
+  # `learning`, excluded from the default test command (scripts/test.sh).
   mdf_add_test(learning_test SOURCES learning_test.cc
     DEPS mdf::mdf_train mdf::mdf_train_data mdf::mdf_model
          mdf::mdf_common_testing
-    LABELS "slow;learning" TIMEOUT 3600)
+    LABELS learning TIMEOUT 3600)
 endif()
 
 if(MDF_BUILD_TRAINING AND TARGET mdf_train)

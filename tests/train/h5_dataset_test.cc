@@ -2,6 +2,8 @@
 
 #include <hdf5.h>
 
+#include <unistd.h>
+
 #include <cmath>
 #include <string>
 #include <vector>
@@ -20,7 +22,7 @@ using ::testing::ElementsAre;
 using ::testing::HasSubstr;
 
 std::string TempPath(const std::string& name) {
-  return ::testing::TempDir() + "/" + name;
+  return ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_" + name;
 }
 
 Episode MakeEpisode(const std::string& name, int L, float base) {

@@ -11,7 +11,9 @@
 //       the right (t, m) by the sweeping score in >= 80 % of 100 trials, and
 //       more often than by the global score.
 // All errors are in normalized units (per-dim z-scores of the train split).
+#include <unistd.h>
 #include <algorithm>
+
 #include <cmath>
 #include <cstdio>
 #include <memory>
@@ -56,8 +58,10 @@ class LearningTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     SetTorchThreads(2);
-    const std::string dir = ::testing::TempDir();
-    data_ = dir + "/learn.h5";
+    // Per process: ctest runs each case as its own process, in parallel.
+    const std::string dir =
+        ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_";
+    data_ = dir + "learn.h5";
     SynthOptions so;
     so.num_episodes = 100;
     so.episode_length = 40;
@@ -72,7 +76,7 @@ class LearningTest : public ::testing::Test {
     // few minutes (stage 1 and clouds are covered by trainer_test and the
     // parity tests).
     mo.modalities = {"wrench", "action", "proprio", "reward"};
-    mo.out_path = dir + "/learn_model.safetensors";
+    mo.out_path = dir + "learn_model.safetensors";
     mo.transformer.d_model = 64;
     mo.transformer.num_layers = 2;
     mo.transformer.num_heads = 4;

@@ -5,6 +5,8 @@
 // only differences are summation order and libm).
 #include <torch/torch.h>
 
+#include <unistd.h>
+
 #include <cmath>
 #include <cstdio>
 #include <memory>
@@ -78,7 +80,8 @@ class ParityTest : public ::testing::Test {
       torch::NoGradGuard no_grad;
       for (auto& p : net_->parameters()) p.add_(0.05 * torch::randn_like(p));
     }
-    const std::string path = ::testing::TempDir() + "/parity.safetensors";
+    const std::string path = ::testing::TempDir() + "/" +
+                             std::to_string(::getpid()) + "_parity.safetensors";
     ASSERT_THAT(WriteModelFile(path, config_, ModuleTensors(*net_)), IsOk());
     auto model = Model::Load(path);
     ASSERT_THAT(model, IsOk());
@@ -100,7 +103,8 @@ class ParityTest : public ::testing::Test {
 };
 
 TEST_F(ParityTest, ExportedFileLoadsBackIntoTorchIdentically) {
-  const std::string path = ::testing::TempDir() + "/parity.safetensors";
+  const std::string path = ::testing::TempDir() + "/" +
+                           std::to_string(::getpid()) + "_parity.safetensors";
   auto file = ReadModelFile(path);
   ASSERT_THAT(file, IsOk());
   MdfNet other(config_);

@@ -1,5 +1,7 @@
 #include "model/train/synth.h"
 
+#include <unistd.h>
+
 #include <cmath>
 #include <string>
 
@@ -83,7 +85,8 @@ TEST(SynthTest, DatasetFileHasMasksAndAttributes) {
   SynthOptions o = SmallOptions();
   o.num_episodes = 5;
   o.episode_length = 6;
-  const std::string path = ::testing::TempDir() + "/synth.h5";
+  const std::string path =
+      ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_synth.h5";
   ASSERT_THAT(WriteSynthDataset(path, o), IsOk());
   auto reader = H5DatasetReader::Open(path);
   ASSERT_THAT(reader, IsOk());

@@ -1,6 +1,8 @@
 // End-to-end smoke of both training stages on a tiny synthetic dataset:
 // files are produced, load into the Eigen engine, carry provenance and
 // normalization, checkpoints resume, and errors are clear statuses.
+#include <unistd.h>
+
 #include "model/train/trainer.h"
 
 #include <filesystem>
@@ -23,7 +25,8 @@ class TrainerTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     SetTorchThreads(1);
-    data_ = ::testing::TempDir() + "/trainer_test.h5";
+    data_ = ::testing::TempDir() + "/" + std::to_string(::getpid()) +
+            "_trainer_test.h5";
     SynthOptions so;
     so.num_episodes = 6;
     so.episode_length = 12;
@@ -36,7 +39,8 @@ class TrainerTest : public ::testing::Test {
   static AeOptions Ae(const std::string& out) {
     AeOptions o;
     o.data_path = data_;
-    o.out_path = ::testing::TempDir() + "/" + out;
+    o.out_path =
+        ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_" + out;
     o.latent_dim = 8;
     o.pcd.decoder_hidden_dim = 16;
     o.pcd.decoder_time_dim = 8;
@@ -53,7 +57,8 @@ class TrainerTest : public ::testing::Test {
     MdfOptions o;
     o.data_path = data_;
     o.ae_path = ae;
-    o.out_path = ::testing::TempDir() + "/" + out;
+    o.out_path =
+        ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_" + out;
     o.transformer.d_model = 16;
     o.transformer.num_layers = 1;
     o.transformer.num_heads = 2;
@@ -140,7 +145,8 @@ TEST_F(TrainerTest, ErrorsNameTheProblem) {
   mo.modalities = {"wrench", "no_such_sensor"};
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound,
                                      HasSubstr("obs/no_such_sensor")));
-  mo.data_path = ::testing::TempDir() + "/missing.h5";
+  mo.data_path =
+      ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_missing.h5";
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound));
   AeOptions ae = Ae("err_ae.safetensors");
   ae.modalities = {"wrench"};
