@@ -780,9 +780,8 @@ absl::StatusOr<std::vector<float>> Model::DecodeCloud(
   return x;
 }
 
-absl::Status Model::NormalizeFeature(int modality_index,
-                                     std::span<const float> in,
-                                     std::span<float> out) const {
+absl::StatusOr<const ModalityConfig*> Model::CheckFeatureSpans(
+    int modality_index, std::span<const float> in, std::span<float> out) const {
   MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, false));
   const ModalityConfig& mc = config_.modalities[modality_index];
   if (in.size() != size_t(mc.feature_dim) || out.size() != in.size()) {
@@ -790,6 +789,15 @@ absl::Status Model::NormalizeFeature(int modality_index,
         "modality '", mc.name, "' has feature_dim ", mc.feature_dim, ", got ",
         in.size(), " in / ", out.size(), " out"));
   }
+  return &mc;
+}
+
+absl::Status Model::NormalizeFeature(int modality_index,
+                                     std::span<const float> in,
+                                     std::span<float> out) const {
+  MDF_ASSIGN_OR_RETURN(const ModalityConfig* m,
+                       CheckFeatureSpans(modality_index, in, out));
+  const ModalityConfig& mc = *m;
   for (size_t i = 0; i < in.size(); ++i) {
     out[i] = (in[i] - mc.mean[i]) / mc.std[i];
   }
@@ -799,13 +807,9 @@ absl::Status Model::NormalizeFeature(int modality_index,
 absl::Status Model::DenormalizeFeature(int modality_index,
                                        std::span<const float> in,
                                        std::span<float> out) const {
-  MDF_RETURN_IF_ERROR(CheckModality(config_, modality_index, false));
-  const ModalityConfig& mc = config_.modalities[modality_index];
-  if (in.size() != size_t(mc.feature_dim) || out.size() != in.size()) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "modality '", mc.name, "' has feature_dim ", mc.feature_dim, ", got ",
-        in.size(), " in / ", out.size(), " out"));
-  }
+  MDF_ASSIGN_OR_RETURN(const ModalityConfig* m,
+                       CheckFeatureSpans(modality_index, in, out));
+  const ModalityConfig& mc = *m;
   for (size_t i = 0; i < in.size(); ++i) {
     out[i] = in[i] * mc.std[i] + mc.mean[i];
   }

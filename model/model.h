@@ -139,6 +139,11 @@ class Model {
   Model(ModelConfig config, NoiseSchedule schedule, std::string checksum,
         TensorMap tensors);
   absl::Status Init();
+  // The modality of a (De)NormalizeFeature call, after checking the index
+  // and that both spans hold feature_dim values.
+  absl::StatusOr<const ModalityConfig*> CheckFeatureSpans(
+      int modality_index, std::span<const float> in,
+      std::span<float> out) const;
 
   ModelConfig config_;
   NoiseSchedule schedule_;
