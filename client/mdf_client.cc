@@ -182,6 +182,12 @@ bool ControlStream::Send(const mdf::v1::Frame& frame) {
   return stream_->Write(request);
 }
 
+bool ControlStream::SendHistoryOnly(const mdf::v1::Frame& frame) {
+  mdf::v1::ControlRequest request;
+  *request.mutable_history_frame() = frame;
+  return stream_->Write(request);
+}
+
 absl::StatusOr<mdf::v1::ActionChunk> ControlStream::Read() {
   mdf::v1::ControlResponse response;
   while (stream_->Read(&response)) {

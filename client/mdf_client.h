@@ -102,6 +102,9 @@ class ControlStream {
   const mdf::v1::SessionStarted& started() const { return started_; }
   // Queues a frame; false once the stream is broken (Close tells why).
   bool Send(const mdf::v1::Frame& frame);
+  // Queues a frame that only enters the server's history window: no chunk
+  // comes back for it (ControlRequest.history_frame).
+  bool SendHistoryOnly(const mdf::v1::Frame& frame);
   // Blocks for the next chunk; NOT_FOUND-free: OUT_OF_RANGE when the server
   // ended the stream (Close gives its status).
   absl::StatusOr<mdf::v1::ActionChunk> Read();

@@ -59,6 +59,11 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
     rules.forbidden[*m] = true;
   }
 
+  if (options.estimate_state() && !config.ModalityIndex("pcd_full").ok()) {
+    return absl::InvalidArgumentError(
+        "open.estimate_state: the served model has no 'pcd_full' modality");
+  }
+
   std::shared_ptr<ControlSession> session(new ControlSession(
       core, std::move(served), std::move(id), std::move(sink)));
   session->window_.history = options.history();
@@ -66,6 +71,7 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
   session->window_.mode = options.mode() == mdf::v1::SAMPLE_MODE_WORLD_ACTION
                               ? mdf::v1::SAMPLE_MODE_WORLD_ACTION
                               : mdf::v1::SAMPLE_MODE_POLICY;
+  session->window_.state_estimate = options.estimate_state();
   session->sampling_ = sampling;
   session->rules_ = std::move(rules);
   session->idle_timeout_ = options.idle_timeout_seconds() > 0
@@ -105,12 +111,13 @@ int64_t ControlSession::chunks_sent() const {
   return static_cast<int64_t>(sequence_);
 }
 
-void ControlSession::OnFrame(mdf::v1::Frame frame, absl::Time arrival) {
+void ControlSession::OnFrame(mdf::v1::Frame frame, absl::Time arrival,
+                             bool wants_chunk) {
   bool start = false;
   {
     absl::MutexLock lock(&mu_);
     if (ended_) return;
-    inbox_.push_back({std::move(frame), arrival});
+    inbox_.push_back({std::move(frame), arrival, wants_chunk});
     last_frame_ = arrival;
     ++frames_received_;
     if (!busy_) busy_ = start = true;
@@ -209,7 +216,9 @@ void ControlSession::Process() {
     encoded.push_back(std::move(*f));
   }
   const absl::Time arrival = batch.back().arrival;
-  const uint64_t skipped = batch.size() - 1;
+  // Superseded frames that asked for a chunk (history-only ones never do).
+  uint64_t skipped = 0;
+  for (size_t i = 0; i + 1 < batch.size(); ++i) skipped += batch[i].wants_chunk;
   std::vector<EncodedFrame> window;
   {
     absl::MutexLock lock(&mu_);
@@ -220,6 +229,15 @@ void ControlSession::Process() {
       }
     }
     window.assign(history_.begin(), history_.end());
+  }
+  if (!batch.back().wants_chunk) {
+    // Newest is history-only: nothing to sample; an older frame of this batch
+    // that wanted a chunk is superseded like any skipped frame.
+    if (skipped > 0 && core_->metrics() != nullptr) {
+      core_->metrics()->CountFramesSkipped(skipped);
+    }
+    Process();  // Goes idle (or ends after CloseSend) unless more arrived.
+    return;
   }
   PolicyWindow w = window_;
   w.history = static_cast<int>(window.size());  // Fewer until it fills.

@@ -67,7 +67,10 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
   mdf::v1::SessionStarted started() const;
 
   // Queues a frame received at `arrival`. Cheap; never blocks on the engine.
-  void OnFrame(mdf::v1::Frame frame, absl::Time arrival = absl::Now());
+  // `wants_chunk` false: the frame only enters the history (no sample for it;
+  // ControlRequest.history_frame).
+  void OnFrame(mdf::v1::Frame frame, absl::Time arrival = absl::Now(),
+               bool wants_chunk = true);
   // The robot will send no more frames: end with OK once the chunk in
   // progress (if any) has been delivered.
   void FinishWhenIdle();
@@ -114,6 +117,7 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
   struct Pending {
     mdf::v1::Frame frame;
     absl::Time arrival;
+    bool wants_chunk = true;
   };
   std::vector<Pending> inbox_ ABSL_GUARDED_BY(mu_);
   std::deque<EncodedFrame> history_ ABSL_GUARDED_BY(mu_);

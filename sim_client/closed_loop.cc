@@ -141,7 +141,7 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
     const auto sent = Clock::now();
     if (!stream->Send(frame)) break;
 
-    // Chunks for earlier (intermediate) frames may still arrive first.
+    // Only decision frames get chunks; match by frame_seq all the same.
     mdf::v1::ActionChunk chunk;
     bool got = false;
     for (int i = 0; i < options_.max_wait_chunks; ++i) {
@@ -179,9 +179,10 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
       last_action = cell->last_action();  // as executed (clipped)
       have_action = true;
       if (i + 1 < n && !cell->done()) {
-        // Intermediate frame: keeps the server's history window complete.
+        // Intermediate frame: keeps the server's history window complete;
+        // history-only, so the server samples no chunk for it.
         MDF_ASSIGN_OR_RETURN(const Observation mid, cell->Observe());
-        if (!stream->Send(
+        if (!stream->SendHistoryOnly(
                 ToFrame(mid, &last_action,
                         static_cast<int64_t>(cell->step_count()) * period_ns,
                         ++frame_seq, options_.corruption, rng))) {
@@ -257,6 +258,8 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
             {"horizon", so.horizon()},
             {"mode", mdf::v1::SampleMode_Name(so.mode())},
             {"steps", so.sampling().steps()},
+            {"eta", so.sampling().eta()},
+            {"estimate_state", so.estimate_state()},
             {"absent_modalities", absent},
             {"execute_actions", options.execute_actions},
             {"pcd_translate_m", options.corruption.translate_m},

@@ -31,6 +31,9 @@ ABSL_FLAG(int, execute, 4, "actions executed per chunk (receding horizon)");
 ABSL_FLAG(int, steps, 0, "DDIM steps; 0 = the model's default");
 ABSL_FLAG(double, eta, 0.0, "DDIM eta");
 ABSL_FLAG(std::string, mode, "policy", "policy or world_action");
+ABSL_FLAG(bool, estimate_state, true,
+          "also sample the history's privileged full cloud (MDF's implicit "
+          "state estimation); false discards those cells");
 ABSL_FLAG(std::string, absent, "",
           "comma-separated modalities the robot lacks (e.g. wrench)");
 ABSL_FLAG(double, pcd_translate_m, 0.0,
@@ -72,6 +75,7 @@ int main(int argc, char** argv) {
   session.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
   session.mutable_sampling()->set_eta(
       static_cast<float>(absl::GetFlag(FLAGS_eta)));
+  session.set_estimate_state(absl::GetFlag(FLAGS_estimate_state));
   const std::string mode = absl::GetFlag(FLAGS_mode);
   if (mode == "policy") {
     session.set_mode(mdf::v1::SAMPLE_MODE_POLICY);

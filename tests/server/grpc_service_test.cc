@@ -515,6 +515,103 @@ TEST_F(GrpcServiceTest, StreamSessionSendsChunksNewestFrameWins) {
   EXPECT_LT(chunks, kFrames);
 }
 
+mdf::v1::ControlRequest HistoryFrameRequest(int t) {
+  mdf::v1::ControlRequest r;
+  *r.mutable_history_frame() = TestFrame(t);
+  return r;
+}
+
+// Reads chunks until the server ends the stream; returns them.
+std::vector<mdf::v1::ActionChunk> DrainChunks(Stream& stream) {
+  std::vector<mdf::v1::ActionChunk> chunks;
+  mdf::v1::ControlResponse response;
+  while (stream.Read(&response)) {
+    if (response.has_chunk()) chunks.push_back(response.chunk());
+  }
+  return chunks;
+}
+
+// Max |a - b| over two chunks' actions.
+float MaxActionDiff(const mdf::v1::ActionChunk& a,
+                    const mdf::v1::ActionChunk& b) {
+  float diff = 0;
+  for (int i = 0; i < a.actions_size(); ++i) {
+    for (int d = 0; d < a.actions(i).values_size(); ++d) {
+      diff = std::max(
+          diff, std::abs(a.actions(i).values(d) - b.actions(i).values(d)));
+    }
+  }
+  return diff;
+}
+
+TEST_F(GrpcServiceTest, StreamHistoryFramesEnterTheWindowWithoutChunks) {
+  // One seeded h=3 session per frame script: (frame t, history only?).
+  auto run = [&](const std::vector<std::pair<int, bool>>& script) {
+    grpc::ClientContext ctx;
+    std::unique_ptr<Stream> stream = server_->stub->StreamControl(&ctx);
+    mdf::v1::ControlRequest open = OpenRequest(3, 2);
+    open.mutable_open()->mutable_sampling()->set_seed(7);
+    EXPECT_TRUE(stream->Write(open));
+    mdf::v1::ControlResponse response;
+    EXPECT_TRUE(stream->Read(&response));
+    for (const auto& [t, history_only] : script) {
+      EXPECT_TRUE(stream->Write(history_only ? HistoryFrameRequest(t)
+                                             : FrameRequest(t)));
+    }
+    stream->WritesDone();
+    std::vector<mdf::v1::ActionChunk> chunks = DrainChunks(*stream);
+    EXPECT_TRUE(stream->Finish().ok());
+    return chunks;
+  };
+  const auto a = run({{0, false}, {1, true}, {2, true}, {3, false}});
+  // Only the decision frames were answered.
+  ASSERT_GE(a.size(), 1u);
+  ASSERT_LE(a.size(), 2u);  // Frame 0's chunk may be superseded by frame 3.
+  EXPECT_EQ(a.back().observation_timestamp_ns(), TestFrame(3).timestamp_ns());
+  for (const auto& c : a) {
+    EXPECT_NE(c.observation_timestamp_ns(), TestFrame(1).timestamp_ns());
+    EXPECT_NE(c.observation_timestamp_ns(), TestFrame(2).timestamp_ns());
+  }
+  // Same window {1, 2, 3} reached with frame 0 history-only too: same chunk.
+  const auto b = run({{0, true}, {1, true}, {2, true}, {3, false}});
+  ASSERT_EQ(b.size(), 1u);
+  EXPECT_EQ(b[0].frames_skipped(), 0u);
+  EXPECT_EQ(MaxActionDiff(a.back(), b[0]), 0.0f);
+  // Other history frames, same decision frame: the history was used.
+  const auto c = run({{0, true}, {10, true}, {11, true}, {3, false}});
+  ASSERT_EQ(c.size(), 1u);
+  EXPECT_GT(MaxActionDiff(b[0], c[0]), 1e-6f);
+}
+
+TEST_F(GrpcServiceTest, StreamEstimateStateSamplesTheHistoryFullCloud) {
+  // Same frames and seed; only the role of the history pcd_full cells
+  // differs (discard vs target), which must change the sampled actions.
+  auto run = [&](bool estimate) {
+    grpc::ClientContext ctx;
+    std::unique_ptr<Stream> stream = server_->stub->StreamControl(&ctx);
+    mdf::v1::ControlRequest open = OpenRequest(2, 2);
+    open.mutable_open()->set_estimate_state(estimate);
+    open.mutable_open()->mutable_sampling()->set_seed(7);
+    EXPECT_TRUE(stream->Write(open));
+    mdf::v1::ControlResponse response;
+    EXPECT_TRUE(stream->Read(&response));
+    EXPECT_TRUE(stream->Write(FrameRequest(0)));
+    stream->WritesDone();
+    std::vector<mdf::v1::ActionChunk> chunks = DrainChunks(*stream);
+    EXPECT_TRUE(stream->Finish().ok());
+    return chunks;
+  };
+  const std::vector<mdf::v1::ActionChunk> with = run(true);
+  const std::vector<mdf::v1::ActionChunk> without = run(false);
+  const std::vector<mdf::v1::ActionChunk> again = run(true);
+  ASSERT_EQ(with.size(), 1u);
+  ASSERT_EQ(without.size(), 1u);
+  ASSERT_EQ(again.size(), 1u);
+  EXPECT_GT(MaxActionDiff(with[0], without[0]), 1e-6f);
+  // Seeded: the difference is the roles, not noise.
+  EXPECT_EQ(MaxActionDiff(with[0], again[0]), 0.0f);
+}
+
 TEST_F(GrpcServiceTest, StreamDisconnectAndIdleTimeoutReapTheSession) {
   {
     grpc::ClientContext ctx;
