@@ -277,8 +277,7 @@ class ControlReactor : public ControlReactorBase {
       writer_->Send(std::move(started));
     } else if (request_.kind_case() == mdf::v1::ControlRequest::kFrame) {
       session_->OnFrame(std::move(*request_.mutable_frame()));
-    } else if (request_.kind_case() ==
-               mdf::v1::ControlRequest::kHistoryFrame) {
+    } else if (request_.kind_case() == mdf::v1::ControlRequest::kHistoryFrame) {
       session_->OnFrame(std::move(*request_.mutable_history_frame()),
                         absl::Now(), /*wants_chunk=*/false);
     } else {
