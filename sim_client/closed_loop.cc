@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
+#include "sim_client/expert.h"
 
 namespace mdf::sim {
 namespace {
@@ -104,6 +105,21 @@ mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
   return frame;
 }
 
+namespace {
+// Ground-truth progress after one executed step.
+void RecordStep(const Cell& cell, const Vector6d& action, bool trace,
+                EpisodeResult& result) {
+  const PrivilegedState p = cell.privileged();
+  result.final_lateral_error_m = p.lateral_error;
+  result.final_depth_m = p.depth;
+  result.max_depth_m = std::max(result.max_depth_m, p.depth);
+  if (trace) {
+    result.trace.push_back(
+        {cell.step_count(), p.lateral_error, p.depth, action});
+  }
+}
+}  // namespace
+
 ClosedLoopRunner::ClosedLoopRunner(client::MdfClient* client,
                                    ClosedLoopOptions options,
                                    CellConfig cell_config)
@@ -178,6 +194,7 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
       MDF_RETURN_IF_ERROR(cell->Step(action));
       last_action = cell->last_action();  // as executed (clipped)
       have_action = true;
+      RecordStep(*cell, last_action, options_.trace, result);
       if (i + 1 < n && !cell->done()) {
         // Intermediate frame: keeps the server's history window complete;
         // history-only, so the server samples no chunk for it.
@@ -196,6 +213,29 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   result.steps = cell->step_count();
   result.sim_seconds = cell->step_count() / cell_config_.policy_hz;
   result.wall_seconds = Seconds(Clock::now() - wall_start);
+  return result;
+}
+
+absl::StatusOr<EpisodeResult> RunExpertEpisode(uint64_t seed,
+                                               const CellConfig& cell_config) {
+  EpisodeResult result;
+  MDF_ASSIGN_OR_RETURN(std::unique_ptr<Cell> cell, Cell::Create(cell_config));
+  MDF_RETURN_IF_ERROR(cell->Reset(seed));
+  Expert expert;
+  expert.Reset(*cell, seed);
+  const auto wall_start = Clock::now();
+  while (!cell->done()) {
+    MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
+    (void)obs;  // The expert reads privileged state; observe as the robot.
+    MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
+    RecordStep(*cell, cell->last_action(), false, result);
+  }
+  result.seed = seed;
+  result.success = cell->success();
+  result.steps = cell->step_count();
+  result.sim_seconds = cell->step_count() / cell_config.policy_hz;
+  result.wall_seconds = Seconds(Clock::now() - wall_start);
+  result.model_name = "expert";
   return result;
 }
 
@@ -237,6 +277,14 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
                           const Summary& summary) {
   nlohmann::json episodes = nlohmann::json::array();
   for (const EpisodeResult& r : results) {
+    nlohmann::json trace = nlohmann::json::array();
+    for (const StepTrace& t : r.trace) {
+      trace.push_back({{"step", t.step},
+                       {"lateral_error_m", t.lateral_error_m},
+                       {"depth_m", t.depth_m},
+                       {"action", std::vector<double>(t.action.data(),
+                                                      t.action.data() + 6)}});
+    }
     episodes.push_back({{"seed", r.seed},
                         {"success", r.success},
                         {"steps", r.steps},
@@ -247,8 +295,12 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
                         {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
                         {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
                         {"chunk_latency_s", r.chunk_latency_s},
+                        {"final_lateral_error_m", r.final_lateral_error_m},
+                        {"final_depth_m", r.final_depth_m},
+                        {"max_depth_m", r.max_depth_m},
                         {"model", r.model_name},
-                        {"model_version", r.model_version}});
+                        {"model_version", r.model_version},
+                        {"trace", trace}});
   }
   const auto& so = options.session;
   std::vector<std::string> absent(so.absent_modalities().begin(),

@@ -47,6 +47,16 @@ struct ClosedLoopOptions {
   int execute_actions = 4;          // actions executed per chunk, >= 1
   CloudCorruption corruption;
   int max_wait_chunks = 64;  // chunks read while waiting for the decision one
+  bool trace = false;        // record EpisodeResult::trace
+};
+
+// One policy step of an episode, from privileged ground truth (diagnostics:
+// how close the policy got; never sent to the server).
+struct StepTrace {
+  int step = 0;
+  double lateral_error_m = 0.0;        // peg tip to hole axis
+  double depth_m = 0.0;                // tip below the entrance, < 0 above
+  Vector6d action = Vector6d::Zero();  // as executed (clipped)
 };
 
 struct EpisodeResult {
@@ -60,6 +70,11 @@ struct EpisodeResult {
   uint64_t frames_skipped = 0;  // server-side, from the chunks
   int64_t model_version = 0;
   std::string model_name;
+  // Final and best (smallest lateral error while within 5 mm of the entrance)
+  // ground-truth errors, always filled; per-step records if options.trace.
+  double final_lateral_error_m = 0.0, final_depth_m = 0.0;
+  double max_depth_m = -1.0;
+  std::vector<StepTrace> trace;
 };
 
 struct Summary {
@@ -93,6 +108,11 @@ class ClosedLoopRunner {
   ClosedLoopOptions options_;
   CellConfig cell_config_;
 };
+
+// Runs one episode from `seed` with the scripted expert instead of a served
+// policy (Table 1's reference row); no server involved, no chunk latencies.
+absl::StatusOr<EpisodeResult> RunExpertEpisode(
+    uint64_t seed, const CellConfig& cell_config = CellConfig());
 
 // Success rate with a 95 % Wilson interval, insertion time and chunk-latency
 // percentiles over `results`.

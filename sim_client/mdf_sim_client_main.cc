@@ -22,6 +22,9 @@ ABSL_FLAG(std::string, server, "127.0.0.1:50051",
 ABSL_FLAG(std::string, lb_policy, "",
           "gRPC load-balancing policy: empty (pick_first) or round_robin");
 ABSL_FLAG(int, episodes, 10, "episodes to run");
+ABSL_FLAG(std::string, policy, "server",
+          "server (the served MDF over StreamControl) or expert (the scripted "
+          "expert, no server: the reference row of RESULTS.md Table 1)");
 ABSL_FLAG(uint64_t, seed, 1000,
           "seed of the first episode; episode i uses seed + i (training "
           "demonstrations use seeds below 1000 by convention)");
@@ -41,6 +44,9 @@ ABSL_FLAG(double, pcd_translate_m, 0.0,
           "[-x, x] m per axis");
 ABSL_FLAG(double, pcd_jitter_m, 0.0, "per-point Gaussian noise std (m)");
 ABSL_FLAG(double, pcd_dropout, 0.0, "fraction of points dropped (0..1)");
+ABSL_FLAG(bool, trace, false,
+          "record per-step ground-truth progress (lateral error, depth, "
+          "action) in the report");
 ABSL_FLAG(double, timeout_s, 10.0, "per-call deadline (s)");
 ABSL_FLAG(std::string, report, "", "write a JSON report here");
 ABSL_FLAG(std::string, log_level, "info", "spdlog level");
@@ -57,18 +63,24 @@ int main(int argc, char** argv) {
     return 2;
   }
 
+  const std::string policy = absl::GetFlag(FLAGS_policy);
+  if (policy != "server" && policy != "expert") {
+    spdlog::error("--policy must be server or expert, got '{}'", policy);
+    return 2;
+  }
   mdf::client::ClientOptions client_options;
   client_options.target = absl::GetFlag(FLAGS_server);
   client_options.lb_policy = absl::GetFlag(FLAGS_lb_policy);
   client_options.timeout = absl::Seconds(absl::GetFlag(FLAGS_timeout_s));
   auto client = mdf::client::MdfClient::Connect(client_options);
-  if (!client.ok()) {
+  if (!client.ok() && policy == "server") {
     spdlog::error("connect: {}", client.status().ToString());
     return 1;
   }
 
   mdf::sim::ClosedLoopOptions options;
   options.execute_actions = absl::GetFlag(FLAGS_execute);
+  options.trace = absl::GetFlag(FLAGS_trace);
   mdf::v1::SessionOptions& session = options.session;
   session.set_history(absl::GetFlag(FLAGS_history));
   session.set_horizon(absl::GetFlag(FLAGS_horizon));
@@ -94,24 +106,28 @@ int main(int argc, char** argv) {
   options.corruption.jitter_m = absl::GetFlag(FLAGS_pcd_jitter_m);
   options.corruption.dropout = absl::GetFlag(FLAGS_pcd_dropout);
 
-  mdf::sim::ClosedLoopRunner runner(client->get(), options);
+  mdf::sim::ClosedLoopRunner runner(client.ok() ? client->get() : nullptr,
+                                    options);
   std::vector<mdf::sim::EpisodeResult> results;
   const int episodes = absl::GetFlag(FLAGS_episodes);
   const uint64_t seed0 = absl::GetFlag(FLAGS_seed);
   for (int i = 0; i < episodes; ++i) {
-    absl::StatusOr<mdf::sim::EpisodeResult> r = runner.RunEpisode(seed0 + i);
+    absl::StatusOr<mdf::sim::EpisodeResult> r =
+        policy == "expert" ? mdf::sim::RunExpertEpisode(seed0 + i)
+                           : runner.RunEpisode(seed0 + i);
     if (!r.ok()) {
       spdlog::error("episode seed {}: {}", seed0 + i, r.status().ToString());
       return 1;
     }
     const auto s = mdf::sim::Summarize({*r});
     std::printf(
-        "episode %3d seed %llu: %-7s  %5.1f s sim  %3d chunks  latency p50 "
-        "%.1f ms p99 %.1f ms  (%s v%lld)\n",
+        "episode %3d seed %llu: %-7s  %5.1f s sim  lateral %4.1f mm  depth "
+        "%5.1f mm  %3d chunks  latency p50 %.1f ms p99 %.1f ms  (%s v%lld)\n",
         i, static_cast<unsigned long long>(r->seed),
-        r->success ? "SUCCESS" : "fail", r->sim_seconds, r->chunks_received,
-        1e3 * s.latency_p50_s, 1e3 * s.latency_p99_s, r->model_name.c_str(),
-        static_cast<long long>(r->model_version));
+        r->success ? "SUCCESS" : "fail", r->sim_seconds,
+        1e3 * r->final_lateral_error_m, 1e3 * r->final_depth_m,
+        r->chunks_received, 1e3 * s.latency_p50_s, 1e3 * s.latency_p99_s,
+        r->model_name.c_str(), static_cast<long long>(r->model_version));
     std::fflush(stdout);
     results.push_back(*std::move(r));
   }

@@ -538,7 +538,12 @@ absl::StatusOr<EpisodeFeatures> Featurize(const Episode& e,
           {torch::zeros({1, mc.raw_dim}), a.narrow(0, 0, L - 1)}, 0));
       avail.index_put_({0, m}, false);
     } else if (mc.name == "reward") {
-      cols.push_back(ToTensor(e.rewards, {L, 1}));
+      // rewards[i] is of the state reached by actions[i], i.e. of frame i+1:
+      // token t takes rewards[t-1] (ARCHITECTURE.md); token 0 has none.
+      const torch::Tensor r = ToTensor(e.rewards, {L, 1});
+      cols.push_back(
+          torch::cat({torch::zeros({1, 1}), r.narrow(0, 0, L - 1)}, 0));
+      avail.index_put_({0, m}, false);
     } else {
       MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(e, mc.name));
       if (a->row_size() != mc.raw_dim) {
@@ -597,7 +602,9 @@ LevelDraw DrawLevels(LevelSamplerKind kind, int64_t B, int64_t T, int64_t M,
     d.loss = valid_t.unsqueeze(2).expand({B, T, M}).clone();
     return d;
   }
-  // Binary mask: clean everything, noise future actions with one level.
+  // Binary mask: clean history, future actions at one shared level, future
+  // observations at level K-1 (what inference gives them: discard cells; a
+  // plain diffusion policy never sees future observations).
   d.levels = torch::zeros({B, T, M}, torch::kInt64);
   const torch::Tensor split =
       (torch::rand({B}) * (lengths - 1).to(torch::kFloat32))
@@ -607,6 +614,7 @@ LevelDraw DrawLevels(LevelSamplerKind kind, int64_t B, int64_t T, int64_t M,
   const torch::Tensor future =
       (torch::arange(T).unsqueeze(0) >= split.unsqueeze(1)) & valid_t;
   const torch::Tensor k = torch::randint(K, {B, 1}, torch::kInt64);
+  d.levels.masked_fill_(future.unsqueeze(2).expand({B, T, M}), K - 1);
   d.levels.select(2, action_index)
       .copy_(torch::where(future, k.expand({B, T}),
                           torch::zeros_like(future, torch::kInt64)));

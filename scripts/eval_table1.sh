@@ -1,0 +1,93 @@
+#!/usr/bin/env bash
+# Table 1 of RESULTS.md: closed-loop peg insertion on the simulated cell, each
+# row over the same held-out seeds (1000.. by default; demonstrations use
+# seeds 0..599), served over gRPC by mdf_server from models/.
+#
+# Usage: scripts/eval_table1.sh [--episodes N] [--seed S] [--rows a,b,...]
+#                               [--out DIR]
+# Rows: expert mdf_policy mdf_wa mdf_noisy mdf_no_wrench_test
+#       mdf_no_wrench_trained mdf_no_state binary binary_noisy
+# Env:  MDF_BUILD_DIR (default build), MDF_EVAL_PORT (default 50071),
+#       MDF_EVAL_NOISE_M (translation of the noisy rows, default 0.01 m)
+# Writes DIR/<row>.json (mdf_sim_client reports) and DIR/table1.md.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+build="${MDF_BUILD_DIR:-$root/build}"
+port="${MDF_EVAL_PORT:-50071}"
+noise="${MDF_EVAL_NOISE_M:-0.01}"
+episodes=50
+seed=1000
+out="$root/results/table1"
+rows="expert,mdf_policy,mdf_wa,mdf_noisy,mdf_no_wrench_test,mdf_no_wrench_trained,mdf_no_state,binary,binary_noisy"
+while (($#)); do
+  case "$1" in
+    --episodes) episodes="$2"; shift 2 ;;
+    --seed) seed="$2"; shift 2 ;;
+    --rows) rows="$2"; shift 2 ;;
+    --out) out="$2"; shift 2 ;;
+    *) echo "unknown argument $1" >&2; exit 2 ;;
+  esac
+done
+mkdir -p "$out"
+
+server_pid=""
+stop_server() {
+  if [[ -n "$server_pid" ]]; then
+    kill -TERM "$server_pid" 2>/dev/null || true
+    wait "$server_pid" 2>/dev/null || true
+    server_pid=""
+  fi
+}
+trap stop_server EXIT
+
+serve() {  # serve MODEL_NAME
+  stop_server
+  "$build/server/mdf_server" --model_repository="$root/models" \
+    --model_name="$1" --grpc_address="127.0.0.1:$port" \
+    --metrics_address="127.0.0.1:$((port + 1000))" \
+    >"$out/server_$1.log" 2>&1 &
+  server_pid=$!
+  for _ in $(seq 1 120); do
+    if "$build/client/mdfctl" health --target="127.0.0.1:$port" \
+      --timeout_ms=500 >/dev/null 2>&1; then return 0; fi
+    sleep 0.5
+  done
+  cat "$out/server_$1.log"
+  echo "eval: server for $1 not SERVING" >&2
+  exit 1
+}
+
+run() {  # run ROW MODEL [mdf_sim_client flags...]
+  local row="$1" model="$2"
+  shift 2
+  serve "$model"
+  echo "eval: $row ($model $*)"
+  "$build/sim_client/mdf_sim_client" --server="127.0.0.1:$port" \
+    --episodes="$episodes" --seed="$seed" --report="$out/$row.json" \
+    --log_level=warn "$@" | tail -n 3
+}
+
+IFS=',' read -ra selected <<<"$rows"
+for row in "${selected[@]}"; do
+  case "$row" in
+    expert)
+      echo "eval: expert (scripted, no server)"
+      "$build/sim_client/mdf_sim_client" --policy=expert \
+        --episodes="$episodes" --seed="$seed" --report="$out/expert.json" \
+        --log_level=warn | tail -n 1 ;;
+    mdf_policy) run "$row" peg_insert ;;
+    mdf_wa) run "$row" peg_insert --mode=world_action ;;
+    mdf_noisy) run "$row" peg_insert --pcd_translate_m="$noise" ;;
+    mdf_no_wrench_test) run "$row" peg_insert --absent=wrench ;;
+    mdf_no_wrench_trained) run "$row" peg_insert_no_wrench ;;
+    mdf_no_state) run "$row" peg_insert --estimate_state=false ;;
+    binary) run "$row" peg_insert_binary --estimate_state=false ;;
+    binary_noisy)
+      run "$row" peg_insert_binary --estimate_state=false \
+        --pcd_translate_m="$noise" ;;
+    *) echo "unknown row $row" >&2; exit 2 ;;
+  esac
+done
+stop_server
+python3 "$root/scripts/results_table.py" table1 "$out" >"$out/table1.md"
+cat "$out/table1.md"
