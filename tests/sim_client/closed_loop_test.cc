@@ -15,36 +15,12 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "tests/server/grpc_test_util.h"
+#include "tests/sim_client/cell_test_model.h"
 
 namespace mdf::sim {
 namespace {
 
 using ::testing::DoubleNear;
-using ::testing::Ge;
-
-// The cell's modalities, in dataset order, with a tiny transformer.
-ModelConfig CellModelConfig() {
-  ModelConfig c = serving::testing::ServingTestConfig();
-  ModalityConfig& action = c.modalities[3];
-  action.raw_dim = action.feature_dim = 6;  // dxyz (m), drotvec (rad)
-  action.mean.assign(6, 0.0f);
-  action.std.assign(6, 0.01f);
-  ModalityConfig proprio = action;
-  proprio.name = "proprio";
-  proprio.raw_dim = proprio.feature_dim = kProprioDim;
-  proprio.mean.assign(kProprioDim, 0.0f);
-  proprio.std.assign(kProprioDim, 1.0f);
-  for (ModalityConfig& m : c.modalities) {
-    if (m.num_points > 0) {
-      m.num_points = 512;
-      m.cloud_center = {0.55f, 0.0f, 0.05f};
-      m.cloud_scale = 0.1f;
-    }
-  }
-  // pcd_partial, pcd_full, wrench, action, proprio, reward.
-  c.modalities.insert(c.modalities.begin() + 4, proprio);
-  return c;
-}
 
 Observation MakeObservation() {
   Observation obs;
@@ -150,7 +126,8 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
   EXPECT_DOUBLE_EQ(result->sim_seconds, 1.0);
   // One decision every 2 executed actions: 5 decisions, each with its chunk.
   EXPECT_EQ(result->chunk_latency_s.size(), 5u);
-  EXPECT_THAT(result->chunks_received, Ge(5));
+  // Intermediate frames are history-only: no chunk comes back for them.
+  EXPECT_EQ(result->chunks_received, 5);
   EXPECT_EQ(result->model_name, "cell_tiny");
   EXPECT_EQ(result->model_version, 1);
   for (double latency : result->chunk_latency_s) {
@@ -161,6 +138,16 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
       ReportJson(options, {*result}, Summarize({*result}));
   EXPECT_EQ(report["summary"]["episodes"], 1);
   EXPECT_EQ(report["options"]["horizon"], 3);
+}
+
+TEST(ExpertEpisodeTest, ScriptedExpertInsertsOnAHeldOutSeed) {
+  absl::StatusOr<EpisodeResult> result = RunExpertEpisode(1000);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_TRUE(result->success);
+  EXPECT_LT(result->final_lateral_error_m, 0.0025);
+  EXPECT_GT(result->max_depth_m, 0.01);
+  EXPECT_TRUE(result->chunk_latency_s.empty());
+  EXPECT_EQ(result->model_name, "expert");
 }
 
 }  // namespace

@@ -1,0 +1,544 @@
+#include "sim_client/offline_eval.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <map>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "common/status_macros.h"
+#include "sim_client/render.h"
+
+namespace mdf::sim {
+namespace {
+
+constexpr int kWrenchDim = 6;
+
+void PackCloud(const float* xyz, int n, mdf::v1::PointCloud* out) {
+  out->set_num_points(static_cast<uint32_t>(n));
+  out->set_frame_id("base");
+  out->set_xyz(reinterpret_cast<const char*>(xyz),
+               static_cast<size_t>(n) * 3 * sizeof(float));
+}
+
+pointcloud::PointMatrix UnpackCloud(const mdf::v1::PointCloud& cloud) {
+  const int n = static_cast<int>(cloud.xyz().size() / (3 * sizeof(float)));
+  pointcloud::PointMatrix m(n, 3);
+  std::memcpy(m.data(), cloud.xyz().data(),
+              static_cast<size_t>(n) * 3 * sizeof(float));
+  return m;
+}
+
+pointcloud::PointMatrix RecordCloud(const std::vector<float>& all, int index,
+                                    int n) {
+  pointcloud::PointMatrix m(n, 3);
+  std::memcpy(m.data(), all.data() + static_cast<size_t>(index) * n * 3,
+              static_cast<size_t>(n) * 3 * sizeof(float));
+  return m;
+}
+
+std::vector<float> WrenchValues(const mdf::v1::Wrench& w) {
+  return {w.fx(), w.fy(), w.fz(), w.tx(), w.ty(), w.tz()};
+}
+
+// Raw values of vector modality `name` in `frame` (empty if not carried).
+std::vector<float> VectorValues(const mdf::v1::Frame& frame,
+                                const std::string& name) {
+  if (name == "wrench") return WrenchValues(frame.wrench());
+  if (name == "proprio") {
+    return {frame.proprio().values().begin(), frame.proprio().values().end()};
+  }
+  if (name == "action") {
+    return {frame.action().values().begin(), frame.action().values().end()};
+  }
+  if (name == "reward") return {frame.reward()};
+  return {};
+}
+
+// Per-dimension standard deviation of each vector modality over all frames
+// of `episodes` (floored at 1e-6), for the reconstruction baseline's error.
+std::map<std::string, std::vector<double>> VectorStd(
+    const std::vector<EpisodeRecord>& episodes) {
+  std::map<std::string, std::vector<const std::vector<float>*>> sources;
+  std::map<std::string, int> dims = {
+      {"wrench", 6}, {"proprio", kProprioDim}, {"action", 6}, {"reward", 1}};
+  std::map<std::string, std::vector<double>> out;
+  for (const auto& [name, d] : dims) {
+    std::vector<double> sum(d, 0.0), sq(d, 0.0);
+    double n = 0;
+    for (const EpisodeRecord& e : episodes) {
+      const std::vector<float>& v = name == "wrench"    ? e.wrench
+                                    : name == "proprio" ? e.proprio
+                                    : name == "action"  ? e.actions
+                                                        : e.rewards;
+      for (size_t i = 0; i + d <= v.size(); i += d) {
+        for (int k = 0; k < d; ++k) {
+          sum[k] += v[i + k];
+          sq[k] += static_cast<double>(v[i + k]) * v[i + k];
+        }
+        n += 1;
+      }
+    }
+    std::vector<double> sd(d, 1.0);
+    for (int k = 0; k < d && n > 1; ++k) {
+      const double mean = sum[k] / n;
+      sd[k] = std::max(1e-6, std::sqrt(std::max(0.0, sq[k] / n - mean * mean)));
+    }
+    out[name] = std::move(sd);
+  }
+  return out;
+}
+
+struct GridCell {
+  int t = 0;
+  int m = 0;
+};
+
+// Argmax of `scores` (T×M row-major) after per-modality z-scoring with
+// `mean`/`sd`.
+GridCell ZArgmax(const std::vector<double>& scores, int T, int M,
+                 const std::vector<double>& mean,
+                 const std::vector<double>& sd) {
+  GridCell best;
+  double best_z = -std::numeric_limits<double>::infinity();
+  for (int t = 0; t < T; ++t) {
+    for (int m = 0; m < M; ++m) {
+      const double z = (scores[t * M + m] - mean[m]) / sd[m];
+      if (z > best_z) {
+        best_z = z;
+        best = {t, m};
+      }
+    }
+  }
+  return best;
+}
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const size_t h = v.size() / 2;
+  return v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]);
+}
+
+nlohmann::json Stats(const std::vector<double>& v) {
+  double sum = 0, sq = 0;
+  for (double x : v) {
+    sum += x;
+    sq += x * x;
+  }
+  const double n = static_cast<double>(v.size());
+  const double mean = n > 0 ? sum / n : 0.0;
+  return {{"mean", mean},
+          {"std", n > 1 ? std::sqrt(std::max(0.0, sq / n - mean * mean)) : 0.0},
+          {"median", Median(v)},
+          {"n", v.size()}};
+}
+
+}  // namespace
+
+absl::StatusOr<std::vector<mdf::v1::Frame>> DemoWindow(const EpisodeRecord& e,
+                                                       int start, int length,
+                                                       bool with_full) {
+  if (start < 1 || length < 1 || start + length > e.length) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("window [", start, ", ", start + length,
+                     ") does not fit an episode of ", e.length,
+                     " frames (start must be >= 1)"));
+  }
+  const int n = e.num_points;
+  std::vector<mdf::v1::Frame> frames(length);
+  for (int t = 0; t < length; ++t) {
+    const int i = start + t;
+    mdf::v1::Frame& f = frames[t];
+    f.set_timestamp_ns(static_cast<int64_t>(i) * 100'000'000);
+    f.set_frame_seq(static_cast<uint64_t>(i));
+    PackCloud(e.pcd_partial.data() + static_cast<size_t>(i) * n * 3, n,
+              f.mutable_pcd_partial());
+    if (with_full) {
+      PackCloud(e.pcd_full.data() + static_cast<size_t>(i) * n * 3, n,
+                f.mutable_pcd_full());
+    }
+    const float* w = e.wrench.data() + static_cast<size_t>(i) * kWrenchDim;
+    mdf::v1::Wrench* wr = f.mutable_wrench();
+    wr->set_fx(w[0]);
+    wr->set_fy(w[1]);
+    wr->set_fz(w[2]);
+    wr->set_tx(w[3]);
+    wr->set_ty(w[4]);
+    wr->set_tz(w[5]);
+    wr->set_frame_id("ft_sensor");
+    const float* p = e.proprio.data() + static_cast<size_t>(i) * kProprioDim;
+    f.mutable_proprio()->mutable_values()->Assign(p, p + kProprioDim);
+    const float* a = e.actions.data() + static_cast<size_t>(i - 1) * 6;
+    f.mutable_action()->mutable_values()->Assign(a, a + 6);
+    f.set_reward(e.rewards[i - 1]);
+  }
+  return frames;
+}
+
+double ChamferDistance(const pointcloud::PointMatrix& a,
+                       const pointcloud::PointMatrix& b) {
+  auto one_way = [](const pointcloud::PointMatrix& x,
+                    const pointcloud::PointMatrix& y) {
+    double sum = 0;
+    for (Eigen::Index i = 0; i < x.rows(); ++i) {
+      const float best =
+          (y.rowwise() - x.row(i)).rowwise().squaredNorm().minCoeff();
+      sum += std::sqrt(static_cast<double>(best));
+    }
+    return sum / static_cast<double>(x.rows());
+  };
+  return 0.5 * (one_way(a, b) + one_way(b, a));
+}
+
+void InjectCloudOutliers(mdf::v1::Frame& frame, double fraction,
+                         std::mt19937_64& rng) {
+  pointcloud::PointMatrix cloud = UnpackCloud(frame.pcd_partial());
+  const int n = static_cast<int>(cloud.rows());
+  if (n == 0) return;
+  const Eigen::RowVector3f lo = cloud.colwise().minCoeff();
+  const Eigen::RowVector3f hi = cloud.colwise().maxCoeff();
+  std::vector<int> order(n);
+  for (int i = 0; i < n; ++i) order[i] = i;
+  std::shuffle(order.begin(), order.end(), rng);
+  const int k = std::clamp(static_cast<int>(std::lround(fraction * n)), 0, n);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  for (int j = 0; j < k; ++j) {
+    for (int c = 0; c < 3; ++c) {
+      cloud(order[j], c) = lo[c] + u(rng) * (hi[c] - lo[c]);
+    }
+  }
+  PackCloud(cloud.data(), n, frame.mutable_pcd_partial());
+}
+
+void InjectWrenchNoise(mdf::v1::Frame& frame, const std::vector<double>& sigma,
+                       std::mt19937_64& rng) {
+  std::normal_distribution<double> g(0.0, 1.0);
+  mdf::v1::Wrench* w = frame.mutable_wrench();
+  auto s = [&](int i) { return static_cast<float>(sigma[i] * g(rng)); };
+  w->set_fx(w->fx() + s(0));
+  w->set_fy(w->fy() + s(1));
+  w->set_fz(w->fz() + s(2));
+  w->set_tx(w->tx() + s(3));
+  w->set_ty(w->ty() + s(4));
+  w->set_tz(w->tz() + s(5));
+}
+
+absl::StatusOr<nlohmann::json> RunAnomalyEval(
+    client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
+    const AnomalyEvalOptions& o) {
+  const int T = o.window_length;
+  std::vector<const EpisodeRecord*> usable;
+  for (const EpisodeRecord& e : episodes) {
+    if (e.length >= T + 1) usable.push_back(&e);
+  }
+  if (usable.empty() || o.windows < 2) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "anomaly eval needs >= 2 windows and episodes of >= ", T + 1,
+        " frames"));
+  }
+  MDF_ASSIGN_OR_RETURN(const mdf::v1::ModelInfo info, client.GetModelInfo());
+  std::vector<std::string> names;
+  for (const auto& m : info.modalities()) names.push_back(m.name());
+  const int M = static_cast<int>(names.size());
+  auto index_of = [&](const std::string& n) {
+    return static_cast<int>(std::find(names.begin(), names.end(), n) -
+                            names.begin());
+  };
+  const int m_cloud = index_of("pcd_partial"), m_wrench = index_of("wrench");
+  if (m_cloud == M || m_wrench == M) {
+    return absl::FailedPreconditionError(
+        "anomaly eval needs a model with 'pcd_partial' and 'wrench'");
+  }
+  const auto data_std = VectorStd(episodes);
+  std::vector<double> wrench_sigma(6);
+  for (int i = 0; i < 6; ++i) {
+    wrench_sigma[i] = o.wrench_sigma_scale * data_std.at("wrench")[i];
+  }
+
+  std::mt19937_64 rng(o.seed);
+  const std::vector<std::string> methods =
+      o.reconstruction
+          ? std::vector<std::string>{"sweeping", "global", "reconstruction"}
+          : std::vector<std::string>{"sweeping", "global"};
+  struct Window {
+    GridCell injected;
+    std::vector<std::vector<double>> scores;  // per method, T×M
+  };
+  std::vector<Window> windows;
+  for (int w = 0; w < o.windows; ++w) {
+    const EpisodeRecord& e = *usable[w % usable.size()];
+    std::uniform_int_distribution<int> start_d(1, e.length - T);
+    std::uniform_int_distribution<int> t_d(0, T - 1);
+    const int start = start_d(rng);
+    MDF_ASSIGN_OR_RETURN(std::vector<mdf::v1::Frame> frames,
+                         DemoWindow(e, start, T, /*with_full=*/true));
+    Window win;
+    win.injected.t = t_d(rng);
+    if (w % 2 == 0) {
+      win.injected.m = m_cloud;
+      InjectCloudOutliers(frames[win.injected.t], o.cloud_fraction, rng);
+    } else {
+      win.injected.m = m_wrench;
+      InjectWrenchNoise(frames[win.injected.t], wrench_sigma, rng);
+    }
+    for (const std::string& method : methods) {
+      std::vector<double> scores(static_cast<size_t>(T) * M, 0.0);
+      if (method != "reconstruction") {
+        mdf::v1::ScoreAnomalyRequest req;
+        for (const auto& f : frames) *req.add_frames() = f;
+        req.set_method(method == "sweeping" ? mdf::v1::ANOMALY_METHOD_SWEEPING
+                                            : mdf::v1::ANOMALY_METHOD_GLOBAL);
+        req.set_num_draws(o.draws);
+        req.set_seed(o.seed + static_cast<uint64_t>(w));
+        MDF_ASSIGN_OR_RETURN(const mdf::v1::ScoreAnomalyResponse resp,
+                             client.ScoreAnomaly(req));
+        if (resp.map().scores_size() != T * M) {
+          return absl::InternalError("ScoreAnomaly returned a wrong-size map");
+        }
+        for (int i = 0; i < T * M; ++i) scores[i] = resp.map().scores(i);
+      } else {
+        // Inpaint each cell from all the others; error vs the observed value.
+        for (int t = 0; t < T; ++t) {
+          for (int m = 0; m < M; ++m) {
+            mdf::v1::SampleRequest req;
+            for (const auto& f : frames) *req.add_frames() = f;
+            for (int mm = 0; mm < M; ++mm) {
+              mdf::v1::ModalityBlocks* b = req.add_blocks();
+              b->set_modality(names[mm]);
+              for (int tt = 0; tt < T; ++tt) {
+                b->add_roles(tt == t && mm == m ? mdf::v1::CELL_ROLE_TARGET
+                                                : mdf::v1::CELL_ROLE_CONDITION);
+              }
+            }
+            req.mutable_sampling()->set_steps(o.reconstruction_steps);
+            req.mutable_sampling()->set_seed(o.seed + 7919u * w + t * M + m);
+            const bool cloud =
+                info.modalities(m).kind() == mdf::v1::MODALITY_KIND_POINT_CLOUD;
+            req.set_decode_clouds(cloud);
+            MDF_ASSIGN_OR_RETURN(const mdf::v1::SampleResponse resp,
+                                 client.Sample(req));
+            if (resp.targets_size() != 1) {
+              return absl::InternalError("Sample returned != 1 target");
+            }
+            const mdf::v1::CellValue& v = resp.targets(0);
+            double err = 0;
+            if (cloud) {
+              const mdf::v1::PointCloud& observed =
+                  names[m] == "pcd_full" ? frames[t].pcd_full()
+                                         : frames[t].pcd_partial();
+              err = ChamferDistance(UnpackCloud(v.decoded_cloud()),
+                                    UnpackCloud(observed));
+            } else {
+              const std::vector<float> x = VectorValues(frames[t], names[m]);
+              const auto it = data_std.find(names[m]);
+              if (x.size() != static_cast<size_t>(v.values_size()) ||
+                  it == data_std.end()) {
+                return absl::InternalError(
+                    absl::StrCat("no observed value for ", names[m]));
+              }
+              for (size_t k = 0; k < x.size(); ++k) {
+                const double d = (v.values(k) - x[k]) / it->second[k];
+                err += d * d;
+              }
+              err /= static_cast<double>(x.size());
+            }
+            scores[t * M + m] = err;
+          }
+        }
+      }
+      win.scores.push_back(std::move(scores));
+    }
+    windows.push_back(std::move(win));
+  }
+
+  // Per method and modality: stats over cells that were not injected.
+  nlohmann::json results = nlohmann::json::object();
+  nlohmann::json per_window = nlohmann::json::array();
+  for (size_t w = 0; w < windows.size(); ++w) {
+    per_window.push_back({{"injected_t", windows[w].injected.t},
+                          {"injected_modality", names[windows[w].injected.m]}});
+  }
+  for (size_t k = 0; k < methods.size(); ++k) {
+    std::vector<double> sum(M, 0), sq(M, 0), cnt(M, 0);
+    for (const Window& win : windows) {
+      for (int t = 0; t < T; ++t) {
+        for (int m = 0; m < M; ++m) {
+          if (t == win.injected.t && m == win.injected.m) continue;
+          const double s = win.scores[k][t * M + m];
+          sum[m] += s;
+          sq[m] += s * s;
+          cnt[m] += 1;
+        }
+      }
+    }
+    std::vector<double> mean(M), sd(M);
+    for (int m = 0; m < M; ++m) {
+      mean[m] = sum[m] / cnt[m];
+      sd[m] = std::max(
+          1e-12, std::sqrt(std::max(0.0, sq[m] / cnt[m] - mean[m] * mean[m])));
+    }
+    std::map<std::string, std::pair<int, int>> time_hits, timemod_hits;
+    std::map<std::string, int> total;
+    for (size_t w = 0; w < windows.size(); ++w) {
+      const Window& win = windows[w];
+      const GridCell best = ZArgmax(win.scores[k], T, M, mean, sd);
+      const std::string type =
+          win.injected.m == m_cloud ? "point_cloud" : "wrench";
+      total[type] += 1;
+      const bool time_ok = best.t == win.injected.t;
+      const bool both_ok = time_ok && best.m == win.injected.m;
+      time_hits[type].first += time_ok;
+      timemod_hits[type].first += both_ok;
+      per_window[w][methods[k]] = {{"argmax_t", best.t},
+                                   {"argmax_modality", names[best.m]}};
+    }
+    nlohmann::json r = nlohmann::json::object();
+    for (const auto& [type, n] : total) {
+      r[type] = {
+          {"windows", n},
+          {"time_accuracy", static_cast<double>(time_hits[type].first) / n},
+          {"time_mod_accuracy",
+           static_cast<double>(timemod_hits[type].first) / n}};
+    }
+    results[methods[k]] = r;
+  }
+  return nlohmann::json{
+      {"options",
+       {{"windows", o.windows},
+        {"window_length", T},
+        {"modalities", names},
+        {"seed", o.seed},
+        {"cloud_fraction", o.cloud_fraction},
+        {"wrench_sigma_scale", o.wrench_sigma_scale},
+        {"wrench_sigma", wrench_sigma},
+        {"draws", o.draws},
+        {"reconstruction_steps", o.reconstruction_steps},
+        {"random_guess", 1.0 / (T * M)}}},
+      {"model",
+       {{"name", info.model().name()}, {"version", info.model().version()}}},
+      {"results", results},
+      {"windows", per_window}};
+}
+
+absl::StatusOr<nlohmann::json> RunStateEval(
+    client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
+    const StateEvalOptions& o) {
+  std::vector<const EpisodeRecord*> usable;
+  for (const EpisodeRecord& e : episodes) {
+    if (e.length >= o.history + 1) usable.push_back(&e);
+  }
+  if (usable.empty() || o.windows < 1) {
+    return absl::InvalidArgumentError("state eval: no usable episode");
+  }
+  std::mt19937_64 rng(o.seed);
+  std::vector<double> estimate_cd, partial_cd;
+  nlohmann::json per_window = nlohmann::json::array();
+  for (int w = 0; w < o.windows; ++w) {
+    const EpisodeRecord& e = *usable[w % usable.size()];
+    std::uniform_int_distribution<int> start_d(1, e.length - o.history);
+    const int start = start_d(rng);
+    MDF_ASSIGN_OR_RETURN(std::vector<mdf::v1::Frame> frames,
+                         DemoWindow(e, start, o.history, /*with_full=*/false));
+    mdf::v1::EstimateStateRequest req;
+    for (const auto& f : frames) *req.add_frames() = f;
+    req.set_decode_cloud(true);
+    req.mutable_sampling()->set_steps(o.steps);
+    req.mutable_sampling()->set_seed(o.seed + static_cast<uint64_t>(w));
+    MDF_ASSIGN_OR_RETURN(const mdf::v1::EstimateStateResponse resp,
+                         client.EstimateState(req));
+    if (resp.estimates_size() < 1 ||
+        resp.estimates(0).decoded_cloud().num_points() == 0) {
+      return absl::InternalError("EstimateState returned no decoded cloud");
+    }
+    const int newest = start + o.history - 1;
+    const pointcloud::PointMatrix estimate =
+        UnpackCloud(resp.estimates(0).decoded_cloud());
+    const pointcloud::PointMatrix truth =
+        RecordCloud(e.pcd_full, newest, e.num_points);
+    const pointcloud::PointMatrix partial =
+        RecordCloud(e.pcd_partial, newest, e.num_points);
+    const double cd_est = ChamferDistance(estimate, truth);
+    const double cd_partial = ChamferDistance(partial, truth);
+    estimate_cd.push_back(cd_est);
+    partial_cd.push_back(cd_partial);
+    per_window.push_back({{"seed", e.seed},
+                          {"frame", newest},
+                          {"estimate_chamfer_m", cd_est},
+                          {"partial_chamfer_m", cd_partial}});
+    if (w == 0 && !o.figure_png.empty()) {
+      MDF_RETURN_IF_ERROR(
+          WriteCloudPanels(o.figure_png, {partial, estimate, truth}));
+    }
+  }
+  int better = 0;
+  for (size_t i = 0; i < estimate_cd.size(); ++i) {
+    better += estimate_cd[i] < partial_cd[i];
+  }
+  return nlohmann::json{{"options",
+                         {{"windows", o.windows},
+                          {"history", o.history},
+                          {"steps", o.steps},
+                          {"seed", o.seed}}},
+                        {"estimate_chamfer_m", Stats(estimate_cd)},
+                        {"partial_baseline_chamfer_m", Stats(partial_cd)},
+                        {"estimate_better_fraction",
+                         static_cast<double>(better) / estimate_cd.size()},
+                        {"windows", per_window}};
+}
+
+absl::Status WriteCloudPanels(
+    const std::string& path,
+    const std::vector<pointcloud::PointMatrix>& clouds) {
+  constexpr int kPanel = 260, kMargin = 10;
+  const int cols = static_cast<int>(clouds.size());
+  if (cols == 0) return absl::InvalidArgumentError("no clouds to draw");
+  Eigen::RowVector3f lo = Eigen::RowVector3f::Constant(1e9f);
+  Eigen::RowVector3f hi = Eigen::RowVector3f::Constant(-1e9f);
+  for (const auto& c : clouds) {
+    if (c.rows() == 0) continue;
+    lo = lo.cwiseMin(c.colwise().minCoeff());
+    hi = hi.cwiseMax(c.colwise().maxCoeff());
+  }
+  const float extent =
+      std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1e-3f});
+  RgbImage img;
+  img.width = cols * kPanel;
+  img.height = 2 * kPanel;
+  img.rgb.assign(static_cast<size_t>(img.width) * img.height * 3, 255);
+  const uint8_t colours[3][3] = {{200, 40, 40}, {40, 80, 200}, {30, 150, 60}};
+  auto dot = [&](int x, int y, const uint8_t* c) {
+    for (int dy = 0; dy < 2; ++dy) {
+      for (int dx = 0; dx < 2; ++dx) {
+        const int px = x + dx, py = y + dy;
+        if (px < 0 || py < 0 || px >= img.width || py >= img.height) continue;
+        uint8_t* p = &img.rgb[(static_cast<size_t>(py) * img.width + px) * 3];
+        p[0] = c[0];
+        p[1] = c[1];
+        p[2] = c[2];
+      }
+    }
+  };
+  const float scale = (kPanel - 2 * kMargin) / extent;
+  for (int k = 0; k < cols; ++k) {
+    const uint8_t* c = colours[k % 3];
+    // Grey separators between panels and views.
+    const uint8_t grey[3] = {190, 190, 190};
+    for (int i = 0; i < 2 * kPanel; ++i) dot(k * kPanel, i, grey);
+    for (int i = 0; i < kPanel; ++i) dot(k * kPanel + i, kPanel, grey);
+    for (Eigen::Index i = 0; i < clouds[k].rows(); ++i) {
+      const float x = clouds[k](i, 0), y = clouds[k](i, 1), z = clouds[k](i, 2);
+      // Top view: x right, y up.
+      dot(k * kPanel + kMargin + static_cast<int>((x - lo[0]) * scale),
+          kPanel - kMargin - static_cast<int>((y - lo[1]) * scale), c);
+      // Side view: x right, z up.
+      dot(k * kPanel + kMargin + static_cast<int>((x - lo[0]) * scale),
+          2 * kPanel - kMargin - static_cast<int>((z - lo[2]) * scale), c);
+    }
+  }
+  return WritePng(path, img);
+}
+
+}  // namespace mdf::sim

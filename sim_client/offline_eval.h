@@ -1,0 +1,100 @@
+// Offline evaluations of a served MDF on recorded (held-out) demonstrations,
+// over the public RPCs only (issue 6, RESULTS.md Table 2 and the
+// state-estimation figure):
+//
+//   - anomaly localization: windows of T frames × M modalities, one injected
+//     anomaly each (point cloud: random extra points; wrench: additive noise,
+//     like a push); each method's T×M score map is reduced to its argmax cell
+//     and compared with the injected one (Time and Time-Mod accuracy).
+//     Methods: MDF sweeping and MDF global (ScoreAnomaly), and a
+//     reconstruction-error baseline (each cell in turn inpainted by Sample
+//     from all the others, error against the observed value).
+//   - state estimation: EstimateState's decoded full cloud against the
+//     privileged ground truth, Chamfer distance, next to the trivial baseline
+//     (the partial cloud itself).
+//
+// Scores of different modalities live on different scales, so every method's
+// map is z-scored per modality with the mean/std of that method's scores on
+// the cells that were NOT injected (the same rule for all three methods),
+// then the argmax is taken.
+//
+// Thread-safety: free functions; one client call at a time.
+#ifndef MDF_SIM_CLIENT_OFFLINE_EVAL_H_
+#define MDF_SIM_CLIENT_OFFLINE_EVAL_H_
+
+#include <cstdint>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "client/mdf_client.h"
+#include "common/pointcloud/preprocess.h"
+#include "mdf/v1/service.pb.h"
+#include "nlohmann/json.hpp"
+#include "sim_client/dataset.h"
+
+namespace mdf::sim {
+
+// Frames start..start+length-1 of a recorded episode as wire frames, with the
+// wire conventions (types.proto): frame t carries obs[t], the action executed
+// in the period that ended at t (actions[t-1]) and the reward of the state at
+// t (rewards[t-1]). REQUIRES 1 <= start, start + length <= episode.length.
+// `with_full`: also send the privileged pcd_full.
+absl::StatusOr<std::vector<mdf::v1::Frame>> DemoWindow(
+    const EpisodeRecord& episode, int start, int length, bool with_full);
+
+// Symmetric Chamfer distance: mean nearest-neighbour distance from a to b
+// plus from b to a, halved (metres). REQUIRES: both non-empty.
+double ChamferDistance(const pointcloud::PointMatrix& a,
+                       const pointcloud::PointMatrix& b);
+
+// Replaces round(fraction · N) points of the frame's pcd_partial by points
+// drawn uniformly in the cloud's axis-aligned bounding box.
+void InjectCloudOutliers(mdf::v1::Frame& frame, double fraction,
+                         std::mt19937_64& rng);
+// Adds N(0, sigma[i]²) to wrench component i (N, N·m).
+void InjectWrenchNoise(mdf::v1::Frame& frame, const std::vector<double>& sigma,
+                       std::mt19937_64& rng);
+
+struct AnomalyEvalOptions {
+  int windows = 200;       // half point cloud, half wrench (alternating)
+  int window_length = 10;  // T
+  uint64_t seed = 0;
+  double cloud_fraction = 0.2;    // share of pcd_partial points replaced
+  double wrench_sigma_scale = 3;  // noise std = scale × per-dim data std
+  int draws = 0;                  // ScoreAnomaly draws (0 = model default)
+  bool reconstruction = true;     // run the (slow) reconstruction baseline
+  int reconstruction_steps = 10;  // DDIM steps of each inpainting
+};
+
+// Runs the anomaly-localization study on `episodes` (held-out demos of at
+// least window_length + 1 frames). Returns a JSON report: options, per method
+// × injection type Time / Time-Mod accuracy, and per-window argmaxes.
+absl::StatusOr<nlohmann::json> RunAnomalyEval(
+    client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
+    const AnomalyEvalOptions& options);
+
+struct StateEvalOptions {
+  int windows = 100;
+  int history = 2;
+  int steps = 0;  // DDIM steps (0 = model default)
+  uint64_t seed = 0;
+  std::string figure_png;  // if set: partial / estimate / truth of window 0
+};
+
+// EstimateState (decoded) vs ground truth pcd_full, Chamfer distance, with
+// the partial-cloud baseline. JSON: mean/std/median of both, per window.
+absl::StatusOr<nlohmann::json> RunStateEval(
+    client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
+    const StateEvalOptions& options);
+
+// Writes a PNG of clouds side by side (top row: top view x–y, bottom row:
+// side view x–z), one column per cloud, a shared metric scale.
+absl::Status WriteCloudPanels(
+    const std::string& path,
+    const std::vector<pointcloud::PointMatrix>& clouds);
+
+}  // namespace mdf::sim
+
+#endif  // MDF_SIM_CLIENT_OFFLINE_EVAL_H_
