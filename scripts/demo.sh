@@ -5,7 +5,8 @@
 # server with SIGTERM (graceful drain).
 #
 # Usage: scripts/demo.sh [--episodes N] [--seed S] [extra mdf_sim_client flags]
-# Env:   MDF_BUILD_DIR (default build), MDF_DEMO_PORT (default 50061)
+# Env:   MDF_BUILD_DIR (default build), MDF_DEMO_PORT (default 50061),
+#        MDF_DEMO_MODEL (default peg_insert; any model under models/)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build_dir="${MDF_BUILD_DIR:-$root/build}"
@@ -26,7 +27,8 @@ done
 echo "demo: build ready in $build_dir"
 
 repo="$root/models"
-if ! compgen -G "$repo/*/*/model.safetensors" >/dev/null; then
+model_name="${MDF_DEMO_MODEL:-peg_insert}"
+if ! compgen -G "$repo/$model_name/*/model.safetensors" >/dev/null; then
   # No trained weights are bundled yet (issue 6 ships models/peg_insert/1).
   # Serve an UNTRAINED model of the reference size so the whole pipeline runs;
   # its actions are random, so expect 0% success.
@@ -35,12 +37,14 @@ if ! compgen -G "$repo/*/*/model.safetensors" >/dev/null; then
   [[ -f "$repo/untrained_reference/1/model.safetensors" ]] ||
     "$build_dir/model/mdf_model_tool" make-random --config reference --seed 1 \
       --out "$repo/untrained_reference/1/model.safetensors" >/dev/null
+  model_name=untrained_reference
   echo "demo: WARNING: no trained model in models/ yet; serving an untrained" \
        "random-weight model (success will be ~0%)"
 fi
 
 log="$build_dir/demo_server.log"
 "$build_dir/server/mdf_server" --model_repository="$repo" \
+  --model_name="$model_name" \
   --grpc_address="127.0.0.1:$port" --metrics_address="127.0.0.1:$metrics_port" \
   >"$log" 2>&1 &
 server_pid=$!

@@ -39,8 +39,13 @@ Vector6d Expert::Act(const Cell& cell) {
     case Phase::kApproach: {
       const Eigen::Vector3d goal =
           hole_estimate_ + Eigen::Vector3d(0, 0, config_.approach_height);
-      a.head<3>() = goal - tip;
-      if ((goal - tip).norm() < 0.0015) phase_ = Phase::kDescend;
+      const Eigen::Vector3d to_goal = goal - tip;
+      const double dist = to_goal.norm();
+      a.head<3>() =
+          dist > config_.approach_step
+              ? Eigen::Vector3d(to_goal * (config_.approach_step / dist))
+              : to_goal;
+      if (dist < 0.0015) phase_ = Phase::kDescend;
       break;
     }
     case Phase::kDescend: {

@@ -23,11 +23,16 @@ namespace mdf::sim {
 struct ExpertConfig {
   double hole_noise_std = 0.0006;  // m
   double approach_height = 0.015;  // tip above the entrance before descent
-  double descend_step = 0.006;     // m per policy step in free space
-  double press_offset = 0.006;     // target below the tip when in contact
-  double spiral_pitch = 0.0006;    // m per turn
-  double spiral_step = 0.0008;     // arc length per policy step (m)
-  double search_gain = 3.0;        // lateral over-drive during the search
+  // Longest approach move per policy step (m, 3-D). Short, so the lateral
+  // offset closes gradually over the whole approach: the demonstrations then
+  // cover many states with the peg off the hole axis at every height (with
+  // one 20 mm jump a learned policy never sees them and cannot recover).
+  double approach_step = 0.008;
+  double descend_step = 0.006;   // m per policy step in free space
+  double press_offset = 0.006;   // target below the tip when in contact
+  double spiral_pitch = 0.0006;  // m per turn
+  double spiral_step = 0.0008;   // arc length per policy step (m)
+  double search_gain = 3.0;      // lateral over-drive during the search
 };
 
 class Expert {

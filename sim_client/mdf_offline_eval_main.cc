@@ -31,14 +31,16 @@ ABSL_FLAG(bool, reconstruction, true,
           "anomaly: also run the reconstruction-error baseline (T·M Sample "
           "calls per window)");
 ABSL_FLAG(int, history, 2, "state: observed frames per estimate");
-ABSL_FLAG(int, steps, 0, "state: DDIM steps (0 = model default)");
+ABSL_FLAG(int, steps, 0, "state, policy: DDIM steps (0 = model default)");
+ABSL_FLAG(int, horizon, 8, "policy: actions per chunk");
+ABSL_FLAG(bool, estimate_state, true, "policy: also sample history pcd_full");
 ABSL_FLAG(std::string, figure, "", "state: PNG of partial / estimate / truth");
 ABSL_FLAG(double, timeout_s, 60.0, "per-call deadline (s)");
 ABSL_FLAG(std::string, log_level, "info", "spdlog level");
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
-      "mdf_offline_eval anomaly|state --server=H:P --data=heldout.h5 "
+      "mdf_offline_eval anomaly|state|policy --server=H:P --data=heldout.h5 "
       "[--windows N] [--out report.json]");
   std::vector<char*> args = absl::ParseCommandLine(argc, argv);
   if (absl::Status s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level));
@@ -46,12 +48,12 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "%s\n", std::string(s.message()).c_str());
     return 2;
   }
-  if (args.size() != 2 ||
-      (std::string(args[1]) != "anomaly" && std::string(args[1]) != "state")) {
-    std::fprintf(stderr, "usage: mdf_offline_eval anomaly|state [flags]\n");
+  const std::string cmd = args.size() == 2 ? args[1] : "";
+  if (cmd != "anomaly" && cmd != "state" && cmd != "policy") {
+    std::fprintf(stderr,
+                 "usage: mdf_offline_eval anomaly|state|policy [flags]\n");
     return 2;
   }
-  const std::string cmd = args[1];
   const std::string data = absl::GetFlag(FLAGS_data);
   if (data.empty()) {
     spdlog::error("--data is required");
@@ -103,6 +105,16 @@ int main(int argc, char** argv) {
         }
       }
     }
+  } else if (cmd == "policy") {
+    mdf::sim::PolicyEvalOptions o;
+    o.windows = absl::GetFlag(FLAGS_windows);
+    o.seed = absl::GetFlag(FLAGS_seed);
+    o.history = absl::GetFlag(FLAGS_history);
+    o.horizon = absl::GetFlag(FLAGS_horizon);
+    o.steps = absl::GetFlag(FLAGS_steps);
+    o.estimate_state = absl::GetFlag(FLAGS_estimate_state);
+    report = mdf::sim::RunPolicyEval(**client, episodes, o);
+    if (report.ok()) std::printf("%s\n", report->dump(2).c_str());
   } else {
     mdf::sim::StateEvalOptions o;
     o.windows = absl::GetFlag(FLAGS_windows);

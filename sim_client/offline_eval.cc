@@ -489,6 +489,81 @@ absl::StatusOr<nlohmann::json> RunStateEval(
                         {"windows", per_window}};
 }
 
+absl::StatusOr<nlohmann::json> RunPolicyEval(
+    client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
+    const PolicyEvalOptions& o) {
+  const int h = o.history, H = o.horizon;
+  std::vector<const EpisodeRecord*> usable;
+  std::vector<double> mean(6, 0.0);
+  double n_actions = 0;
+  for (const EpisodeRecord& e : episodes) {
+    if (e.length >= h + H) usable.push_back(&e);
+    for (size_t i = 0; i < e.actions.size(); ++i) mean[i % 6] += e.actions[i];
+    n_actions += e.length;
+  }
+  if (usable.empty() || o.windows < 1) {
+    return absl::InvalidArgumentError("policy eval: no usable episode");
+  }
+  for (double& m : mean) m /= n_actions;
+  std::mt19937_64 rng(o.seed);
+  // Squared errors: [first action | whole chunk] × [model | mean] × [pos|rot].
+  double se[2][2][2] = {};
+  double count[2] = {0, 0};
+  for (int w = 0; w < o.windows; ++w) {
+    const EpisodeRecord& e = *usable[w % usable.size()];
+    std::uniform_int_distribution<int> start_d(1, e.length - h - H + 1);
+    const int start = start_d(rng);
+    MDF_ASSIGN_OR_RETURN(std::vector<mdf::v1::Frame> frames,
+                         DemoWindow(e, start, h, /*with_full=*/false));
+    mdf::v1::SampleActionsRequest req;
+    for (const auto& f : frames) *req.add_history() = f;
+    req.set_horizon(H);
+    req.set_return_state_estimate(o.estimate_state);
+    req.mutable_sampling()->set_steps(o.steps);
+    req.mutable_sampling()->set_seed(o.seed + static_cast<uint64_t>(w));
+    MDF_ASSIGN_OR_RETURN(const mdf::v1::SampleActionsResponse resp,
+                         client.SampleActions(req));
+    if (resp.actions_size() != H) {
+      return absl::InternalError("SampleActions returned a wrong horizon");
+    }
+    for (int k = 0; k < H; ++k) {
+      // Chunk action k is executed after frame start+h-1+k.
+      const float* truth =
+          e.actions.data() + static_cast<size_t>(start + h - 1 + k) * 6;
+      for (int d = 0; d < 6; ++d) {
+        const double model_err = resp.actions(k).values(d) - truth[d];
+        const double mean_err = mean[d] - truth[d];
+        const int part = d < 3 ? 0 : 1;
+        for (int scope = 0; scope < 2; ++scope) {
+          if (scope == 0 && k > 0) continue;
+          se[scope][0][part] += model_err * model_err;
+          se[scope][1][part] += mean_err * mean_err;
+        }
+      }
+      count[1] += 1;
+      if (k == 0) count[0] += 1;
+    }
+  }
+  auto rmse = [&](int scope, int who, int part) {
+    return 1e3 * std::sqrt(se[scope][who][part] / (3 * count[scope]));
+  };
+  nlohmann::json r;
+  for (int scope = 0; scope < 2; ++scope) {
+    r[scope == 0 ? "first_action" : "chunk"] = {
+        {"model_pos_rmse_mm", rmse(scope, 0, 0)},
+        {"model_rot_rmse_mrad", rmse(scope, 0, 1)},
+        {"mean_action_pos_rmse_mm", rmse(scope, 1, 0)},
+        {"mean_action_rot_rmse_mrad", rmse(scope, 1, 1)}};
+  }
+  r["options"] = {{"windows", o.windows},
+                  {"history", h},
+                  {"horizon", H},
+                  {"steps", o.steps},
+                  {"estimate_state", o.estimate_state},
+                  {"seed", o.seed}};
+  return r;
+}
+
 absl::Status WriteCloudPanels(
     const std::string& path,
     const std::vector<pointcloud::PointMatrix>& clouds) {

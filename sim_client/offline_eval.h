@@ -89,6 +89,23 @@ absl::StatusOr<nlohmann::json> RunStateEval(
     client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
     const StateEvalOptions& options);
 
+struct PolicyEvalOptions {
+  int windows = 100;
+  int history = 2;
+  int horizon = 8;
+  int steps = 0;  // DDIM steps (0 = model default)
+  bool estimate_state = true;
+  uint64_t seed = 0;
+};
+
+// Open-loop action error on recorded demos: SampleActions on h demo frames
+// vs the actions the expert executed next. JSON: RMSE of the first action
+// (position mm, rotation mrad) and of the whole chunk, next to predicting
+// the demos' mean action.
+absl::StatusOr<nlohmann::json> RunPolicyEval(
+    client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
+    const PolicyEvalOptions& options);
+
 // Writes a PNG of clouds side by side (top row: top view x–y, bottom row:
 // side view x–z), one column per cloud, a shared metric scale.
 absl::Status WriteCloudPanels(
