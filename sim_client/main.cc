@@ -35,6 +35,10 @@ ABSL_FLAG(uint64_t, seed, 0, "first episode seed (episode i uses seed + i)");
 ABSL_FLAG(double, clearance, 0.0005, "diametral hole clearance (m)");
 ABSL_FLAG(double, valid_fraction, 0.1, "share of demos in /mask/valid");
 ABSL_FLAG(bool, episode, false, "render: export every step of an episode");
+ABSL_FLAG(int, strip, 0,
+          "render: also write strip.png, N evenly spaced frames of the expert "
+          "episode side by side (depth camera above, side view with "
+          "pcd_partial red / pcd_full green below)");
 ABSL_FLAG(std::string, log_level, "info", "spdlog level");
 
 namespace mdf::sim {
@@ -148,6 +152,63 @@ absl::Status RenderFrame(Cell& cell, const Observation& obs,
       RenderSideView(cell.world(), side, obs.pcd_partial, obs.pcd_full));
 }
 
+// Pastes `tile` into `canvas` with its top-left corner at (x, y).
+void Blit(const RgbImage& tile, int x, int y, RgbImage& canvas) {
+  for (int r = 0; r < tile.height && y + r < canvas.height; ++r) {
+    for (int c = 0; c < tile.width && x + c < canvas.width; ++c) {
+      const uint8_t* src =
+          &tile.rgb[(static_cast<size_t>(r) * tile.width + c) * 3];
+      uint8_t* dst =
+          &canvas.rgb[(static_cast<size_t>(y + r) * canvas.width + x + c) * 3];
+      dst[0] = src[0];
+      dst[1] = src[1];
+      dst[2] = src[2];
+    }
+  }
+}
+
+// strip.png: `n` evenly spaced frames of the expert episode from `seed`.
+absl::Status RenderStrip(const std::string& dir, uint64_t seed, int n) {
+  MDF_ASSIGN_OR_RETURN(auto cell, Cell::Create(ConfigFromFlags()));
+  MDF_RETURN_IF_ERROR(cell->Reset(seed));
+  Expert expert;
+  expert.Reset(*cell, seed);
+  std::vector<std::pair<RgbImage, RgbImage>> frames;  // depth, side
+  const CameraConfig& cam = cell->config().camera;
+  while (true) {
+    MDF_ASSIGN_OR_RETURN(Observation obs, cell->Observe());
+    const CameraConfig side =
+        SideViewCamera(cell->privileged().hole_frame.translation());
+    frames.emplace_back(
+        DepthToImage(cell->last_depth(), static_cast<float>(cam.near_m),
+                     static_cast<float>(cam.far_m), 3),
+        RenderSideView(cell->world(), side, obs.pcd_partial, obs.pcd_full));
+    if (cell->done()) break;
+    MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
+  }
+  n = std::clamp(n, 1, static_cast<int>(frames.size()));
+  int tile_w = 0, top_h = 0, bottom_h = 0;
+  for (const auto& [depth, view] : frames) {
+    tile_w = std::max({tile_w, depth.width, view.width});
+    top_h = std::max(top_h, depth.height);
+    bottom_h = std::max(bottom_h, view.height);
+  }
+  RgbImage strip;
+  strip.width = n * (tile_w + 4);
+  strip.height = top_h + 4 + bottom_h;
+  strip.rgb.assign(static_cast<size_t>(strip.width) * strip.height * 3, 255);
+  for (int i = 0; i < n; ++i) {
+    const size_t k = n == 1 ? frames.size() - 1
+                            : static_cast<size_t>(i) * (frames.size() - 1) /
+                                  static_cast<size_t>(n - 1);
+    Blit(frames[k].first, i * (tile_w + 4), 0, strip);
+    Blit(frames[k].second, i * (tile_w + 4), top_h + 4, strip);
+  }
+  spdlog::info("strip: {} of {} frames (seed {}, success {})", n, frames.size(),
+               seed, cell->success());
+  return WritePng(dir + "/strip.png", strip);
+}
+
 absl::Status Render() {
   const std::string dir = absl::GetFlag(FLAGS_out);
   if (dir.empty()) return absl::InvalidArgumentError("--out DIR is required");
@@ -175,6 +236,9 @@ absl::Status Render() {
     }
     spdlog::info("episode seed {}: {} frames, success {}", seed, k,
                  cell->success());
+  }
+  if (const int n = absl::GetFlag(FLAGS_strip); n > 0) {
+    MDF_RETURN_IF_ERROR(RenderStrip(dir, seed, n));
   }
   spdlog::info("wrote images and PLY files to {}", dir);
   return absl::OkStatus();
