@@ -106,6 +106,19 @@ mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
 }
 
 namespace {
+// Leaves out the modalities the session declared absent (the robot has no
+// such sensor): the server rejects frames that carry them.
+mdf::v1::Frame WithoutAbsent(mdf::v1::Frame frame,
+                             const mdf::v1::SessionOptions& session) {
+  for (const std::string& m : session.absent_modalities()) {
+    if (m == "wrench") frame.clear_wrench();
+    if (m == "pcd_partial") frame.clear_pcd_partial();
+    if (m == "proprio") frame.clear_proprio();
+    if (m == "reward") frame.clear_reward();
+  }
+  return frame;
+}
+
 // Ground-truth progress after one executed step.
 void RecordStep(const Cell& cell, const Vector6d& action, bool trace,
                 EpisodeResult& result) {
@@ -150,10 +163,11 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
     MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
     const uint64_t decision_seq = ++frame_seq;
     // Timestamps are simulated time, so observation age is in sim time.
-    const mdf::v1::Frame frame =
+    const mdf::v1::Frame frame = WithoutAbsent(
         ToFrame(obs, have_action ? &last_action : nullptr,
                 static_cast<int64_t>(cell->step_count()) * period_ns,
-                decision_seq, options_.corruption, rng);
+                decision_seq, options_.corruption, rng),
+        options_.session);
     const auto sent = Clock::now();
     if (!stream->Send(frame)) break;
 
@@ -199,10 +213,11 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
         // Intermediate frame: keeps the server's history window complete;
         // history-only, so the server samples no chunk for it.
         MDF_ASSIGN_OR_RETURN(const Observation mid, cell->Observe());
-        if (!stream->SendHistoryOnly(
+        if (!stream->SendHistoryOnly(WithoutAbsent(
                 ToFrame(mid, &last_action,
                         static_cast<int64_t>(cell->step_count()) * period_ns,
-                        ++frame_seq, options_.corruption, rng))) {
+                        ++frame_seq, options_.corruption, rng),
+                options_.session))) {
           break;
         }
       }

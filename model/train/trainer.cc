@@ -835,8 +835,21 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
               TrainableParams(*ema->mdf), CheckpointPath(o.out_path), hooks));
   report.num_train_windows = tw.starts.size(0);
 
+  // Where the demonstrations came from: their seeds and the cell's config.
+  int64_t seed_min = std::numeric_limits<int64_t>::max(), seed_max = -1;
+  for (const auto* split : {&train, &valid}) {
+    for (const Episode& e : *split) {
+      seed_min = std::min(seed_min, e.seed);
+      seed_max = std::max(seed_max, e.seed);
+    }
+  }
+  nlohmann::json env = nlohmann::json::parse(data.env_json, nullptr,
+                                             /*allow_exceptions=*/false);
   config.provenance = {
       {"stage", "mdf"},
+      {"data_demos", train.size() + valid.size()},
+      {"data_seeds", {{"min", seed_min}, {"max", seed_max}}},
+      {"data_env", env.is_discarded() ? nlohmann::json(nullptr) : env},
       {"trainer", "mdf_train (libtorch " TORCH_VERSION ")"},
       {"data", o.data_path},
       {"train_episodes", train_f.size()},
