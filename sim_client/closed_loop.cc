@@ -106,11 +106,12 @@ mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
 }
 
 namespace {
-// Leaves out the modalities the session declared absent (the robot has no
-// such sensor): the server rejects frames that carry them.
-mdf::v1::Frame WithoutAbsent(mdf::v1::Frame frame,
-                             const mdf::v1::SessionOptions& session) {
-  for (const std::string& m : session.absent_modalities()) {
+// Leaves out what the server must not get: modalities the session declared
+// absent (the robot has no such sensor) and modalities the served model does
+// not have (e.g. wrench for a model trained without it).
+mdf::v1::Frame ForServer(mdf::v1::Frame frame,
+                         const std::vector<std::string>& left_out) {
+  for (const std::string& m : left_out) {
     if (m == "wrench") frame.clear_wrench();
     if (m == "pcd_partial") frame.clear_pcd_partial();
     if (m == "proprio") frame.clear_proprio();
@@ -148,6 +149,16 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   MDF_RETURN_IF_ERROR(cell->Reset(seed));
   MDF_ASSIGN_OR_RETURN(std::unique_ptr<client::ControlStream> stream,
                        client_->OpenControlStream(options_.session));
+  std::vector<std::string> left_out(
+      options_.session.absent_modalities().begin(),
+      options_.session.absent_modalities().end());
+  for (const char* m : {"wrench", "pcd_partial", "proprio", "reward"}) {
+    bool in_model = false;
+    for (const auto& info : stream->started().model_info().modalities()) {
+      in_model |= info.name() == m;
+    }
+    if (!in_model) left_out.push_back(m);
+  }
 
   EpisodeResult result;
   result.seed = seed;
@@ -163,11 +174,11 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
     MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
     const uint64_t decision_seq = ++frame_seq;
     // Timestamps are simulated time, so observation age is in sim time.
-    const mdf::v1::Frame frame = WithoutAbsent(
-        ToFrame(obs, have_action ? &last_action : nullptr,
-                static_cast<int64_t>(cell->step_count()) * period_ns,
-                decision_seq, options_.corruption, rng),
-        options_.session);
+    const mdf::v1::Frame frame =
+        ForServer(ToFrame(obs, have_action ? &last_action : nullptr,
+                          static_cast<int64_t>(cell->step_count()) * period_ns,
+                          decision_seq, options_.corruption, rng),
+                  left_out);
     const auto sent = Clock::now();
     if (!stream->Send(frame)) break;
 
@@ -213,11 +224,11 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
         // Intermediate frame: keeps the server's history window complete;
         // history-only, so the server samples no chunk for it.
         MDF_ASSIGN_OR_RETURN(const Observation mid, cell->Observe());
-        if (!stream->SendHistoryOnly(WithoutAbsent(
+        if (!stream->SendHistoryOnly(ForServer(
                 ToFrame(mid, &last_action,
                         static_cast<int64_t>(cell->step_count()) * period_ns,
                         ++frame_seq, options_.corruption, rng),
-                options_.session))) {
+                left_out))) {
           break;
         }
       }

@@ -140,6 +140,45 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
   EXPECT_EQ(report["options"]["horizon"], 3);
 }
 
+// Frames leave out what the server would reject: modalities declared absent
+// by the session, and modalities the served model does not have.
+TEST(ClosedLoopTest, LeavesOutAbsentAndUnmodelledSensors) {
+  serving::testing::TempDir repo;
+  ModelConfig no_wrench = CellModelConfig();
+  std::erase_if(no_wrench.modalities,
+                [](const ModalityConfig& m) { return m.name == "wrench"; });
+  serving::testing::WriteTestModel(repo.path(), "cell_tiny", 1, 5,
+                                   CellModelConfig());
+  serving::testing::WriteTestModel(repo.path(), "cell_no_wrench", 1, 5,
+                                   no_wrench);
+  for (const char* model : {"cell_tiny", "cell_no_wrench"}) {
+    serving::MdfServerOptions server_options =
+        serving::testing::LoopbackOptions(repo.path());
+    server_options.models.model_name = model;
+    serving::testing::TestServer server(server_options);
+    client::ClientOptions client_options;
+    client_options.target =
+        absl::StrCat("127.0.0.1:", server.server->grpc_port());
+    auto client = client::MdfClient::Connect(client_options);
+    ASSERT_TRUE(client.ok()) << client.status();
+    ClosedLoopOptions options;
+    options.session.set_history(2);
+    options.session.set_horizon(2);
+    options.session.mutable_sampling()->set_steps(2);
+    if (std::string(model) == "cell_tiny") {
+      options.session.add_absent_modalities("wrench");
+    }
+    options.execute_actions = 2;
+    CellConfig cell;
+    cell.episode_seconds = 0.4;
+    ClosedLoopRunner runner(client->get(), options, cell);
+    absl::StatusOr<EpisodeResult> result = runner.RunEpisode(1000);
+    ASSERT_TRUE(result.ok()) << model << ": " << result.status();
+    EXPECT_EQ(result->model_name, model);
+    EXPECT_EQ(result->chunks_received, 2);
+  }
+}
+
 TEST(ExpertEpisodeTest, ScriptedExpertInsertsOnAHeldOutSeed) {
   absl::StatusOr<EpisodeResult> result = RunExpertEpisode(1000);
   ASSERT_TRUE(result.ok()) << result.status();
