@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/status_macros.h"
+#include "sim_client/closed_loop.h"
 #include "sim_client/render.h"
 
 namespace mdf::sim {
@@ -61,7 +62,6 @@ std::vector<float> VectorValues(const mdf::v1::Frame& frame,
 // of `episodes` (floored at 1e-6), for the reconstruction baseline's error.
 std::map<std::string, std::vector<double>> VectorStd(
     const std::vector<EpisodeRecord>& episodes) {
-  std::map<std::string, std::vector<const std::vector<float>*>> sources;
   std::map<std::string, int> dims = {
       {"wrench", 6}, {"proprio", kProprioDim}, {"action", 6}, {"reward", 1}};
   std::map<std::string, std::vector<double>> out;
@@ -147,33 +147,31 @@ absl::StatusOr<std::vector<mdf::v1::Frame>> DemoWindow(const EpisodeRecord& e,
                      ") does not fit an episode of ", e.length,
                      " frames (start must be >= 1)"));
   }
+  // Same wire packing as the closed loop: an Observation through ToFrame.
   const int n = e.num_points;
-  std::vector<mdf::v1::Frame> frames(length);
+  std::vector<mdf::v1::Frame> frames;
+  frames.reserve(length);
+  std::mt19937_64 unused_rng(0);  // no corruption: ToFrame draws nothing
   for (int t = 0; t < length; ++t) {
     const int i = start + t;
-    mdf::v1::Frame& f = frames[t];
-    f.set_timestamp_ns(static_cast<int64_t>(i) * 100'000'000);
-    f.set_frame_seq(static_cast<uint64_t>(i));
-    PackCloud(e.pcd_partial.data() + static_cast<size_t>(i) * n * 3, n,
-              f.mutable_pcd_partial());
+    Observation obs;
+    obs.pcd_partial = RecordCloud(e.pcd_partial, i, n);
+    for (int k = 0; k < kWrenchDim; ++k)
+      obs.wrench[k] = e.wrench[i * kWrenchDim + k];
+    for (int k = 0; k < kProprioDim; ++k) {
+      obs.proprio[k] = e.proprio[static_cast<size_t>(i) * kProprioDim + k];
+    }
+    obs.reward = e.rewards[i - 1];
+    Vector6d action;
+    for (int k = 0; k < 6; ++k) action[k] = e.actions[(i - 1) * 6 + k];
+    mdf::v1::Frame f =
+        ToFrame(obs, &action, static_cast<int64_t>(i) * 100'000'000,
+                static_cast<uint64_t>(i), CloudCorruption{}, unused_rng);
     if (with_full) {
       PackCloud(e.pcd_full.data() + static_cast<size_t>(i) * n * 3, n,
                 f.mutable_pcd_full());
     }
-    const float* w = e.wrench.data() + static_cast<size_t>(i) * kWrenchDim;
-    mdf::v1::Wrench* wr = f.mutable_wrench();
-    wr->set_fx(w[0]);
-    wr->set_fy(w[1]);
-    wr->set_fz(w[2]);
-    wr->set_tx(w[3]);
-    wr->set_ty(w[4]);
-    wr->set_tz(w[5]);
-    wr->set_frame_id("ft_sensor");
-    const float* p = e.proprio.data() + static_cast<size_t>(i) * kProprioDim;
-    f.mutable_proprio()->mutable_values()->Assign(p, p + kProprioDim);
-    const float* a = e.actions.data() + static_cast<size_t>(i - 1) * 6;
-    f.mutable_action()->mutable_values()->Assign(a, a + 6);
-    f.set_reward(e.rewards[i - 1]);
+    frames.push_back(std::move(f));
   }
   return frames;
 }
