@@ -3,6 +3,9 @@
 # Layers (dependencies point down only, DESIGN.md §3):
 #   common/      mdf_common        status helpers, logging
 #                mdf_common_grpc   absl::Status <-> grpc::Status (the one edge)
+#                mdf_pointcloud    camera-cloud preprocessing (PCL), shared by
+#                                  sim_client/ and server/ (+ _params, no PCL,
+#                                  for model/)
 #   proto/       mdf_proto         generated messages + gRPC stubs
 #   model/       mdf_model         Eigen inference engine (no gRPC, no torch)
 #   model/train/ mdf_train         libtorch trainer/exporter (MDF_BUILD_TRAINING)
@@ -61,10 +64,8 @@ add_subdirectory(proto)
 mdf_add_optional_subdirectory(model)
 mdf_add_optional_subdirectory(server)
 mdf_add_optional_subdirectory(client)
-if(MDF_BUILD_SIM AND TARGET mdf_pointcloud)
+if(MDF_BUILD_SIM)
   mdf_add_optional_subdirectory(sim_client)
-elseif(MDF_BUILD_SIM)
-  message(STATUS "MDF: simulator skipped (needs PCL for mdf_pointcloud)")
 endif()
 if(MDF_BUILD_BENCH)
   mdf_add_optional_subdirectory(bench)

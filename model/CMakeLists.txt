@@ -31,8 +31,8 @@ mdf_add_library(mdf_model
     anomaly_job.cc
     run_job.cc
   DEPS
-    mdf_common absl::status absl::statusor absl::strings
-    nlohmann_json::nlohmann_json
+    mdf_common mdf_pointcloud_params absl::status absl::statusor
+    absl::strings nlohmann_json::nlohmann_json
   PRIVATE_DEPS
     Eigen3::Eigen OpenSSL::Crypto)
 if(MDF_MODEL_ARCH AND CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")

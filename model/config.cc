@@ -44,6 +44,25 @@ absl::Status GetOptional(const json& j, const std::string& path,
   return Get(j, path, key, out);
 }
 
+// Model files trained before modalities carried "preprocessing" have the
+// simulator's camera preprocessing only in env.preprocessing (the dataset's
+// env config, copied verbatim by the trainer). It describes the camera cloud,
+// pcd_partial; adopt it there when it parses and its point count matches.
+void AdoptLegacyPreprocessing(ModelConfig& c) {
+  if (!c.env.is_object() || !c.env.contains("preprocessing")) return;
+  for (ModalityConfig& m : c.modalities) {
+    if (m.name != "pcd_partial" || m.kind != ModalityKind::kPointCloud ||
+        m.preprocessing.has_value()) {
+      continue;
+    }
+    absl::StatusOr<pointcloud::PreprocessParams> params =
+        pointcloud::ParamsFromJson(c.env["preprocessing"]);
+    if (params.ok() && params->num_points == m.num_points) {
+      m.preprocessing = *params;
+    }
+  }
+}
+
 }  // namespace
 
 std::string_view ModalityKindName(ModalityKind kind) {
@@ -173,6 +192,22 @@ absl::Status ModelConfig::Validate() const {
                        absl::StrCat("must be finite and > 0, got ", m.std[k]));
       }
     }
+    if (m.preprocessing.has_value()) {
+      if (m.kind != ModalityKind::kPointCloud) {
+        return Invalid(f + ".preprocessing",
+                       "is only allowed for point-cloud modalities");
+      }
+      if (absl::Status s = pointcloud::ValidateParams(*m.preprocessing);
+          !s.ok()) {
+        return Invalid(f + ".preprocessing", std::string(s.message()));
+      }
+      if (m.preprocessing->num_points != m.num_points) {
+        return Invalid(
+            f + ".preprocessing.num_points",
+            absl::StrCat("must equal the modality's num_points ", m.num_points,
+                         ", got ", m.preprocessing->num_points));
+      }
+    }
     if (m.anomaly_nominal.has_value()) {
       if (!std::isfinite(m.anomaly_nominal->mean)) {
         return Invalid(f + ".anomaly_nominal.mean", "must be finite");
@@ -239,6 +274,7 @@ nlohmann::json ModelConfig::ToJson() const {
       jm["anomaly_nominal"] = {{"mean", m.anomaly_nominal->mean},
                                {"std", m.anomaly_nominal->std}};
     }
+    if (m.preprocessing.has_value()) jm["preprocessing"] = *m.preprocessing;
     mods.push_back(std::move(jm));
   }
   j["modalities"] = std::move(mods);
@@ -312,6 +348,15 @@ absl::StatusOr<ModelConfig> ModelConfig::FromJson(const nlohmann::json& j) {
       MDF_RETURN_IF_ERROR(Get(jm["anomaly_nominal"], np, "std", &n.std));
       m.anomaly_nominal = n;
     }
+    if (jm.contains("preprocessing")) {
+      absl::StatusOr<pointcloud::PreprocessParams> params =
+          pointcloud::ParamsFromJson(jm["preprocessing"]);
+      if (!params.ok()) {
+        return Invalid(p + "preprocessing",
+                       std::string(params.status().message()));
+      }
+      m.preprocessing = *params;
+    }
     c.modalities.push_back(std::move(m));
   }
   if (!j.contains("anomaly")) return Invalid("anomaly", "is missing");
@@ -323,6 +368,7 @@ absl::StatusOr<ModelConfig> ModelConfig::FromJson(const nlohmann::json& j) {
   MDF_RETURN_IF_ERROR(Get(j, "", "control_rate_hz", &c.control_rate_hz));
   if (j.contains("env")) c.env = j["env"];
   if (j.contains("provenance")) c.provenance = j["provenance"];
+  AdoptLegacyPreprocessing(c);
   MDF_RETURN_IF_ERROR(c.Validate());
   return c;
 }

@@ -14,10 +14,18 @@
 //    "modalities": [{"name", "kind": "vector"|"point_cloud", "raw_dim",
 //                    "feature_dim", "num_points", "mean": [], "std": [],
 //                    "cloud_center": [3], "cloud_scale",
-//                    "anomaly_nominal"*: {"mean", "std"}}],
+//                    "anomaly_nominal"*: {"mean", "std"},
+//                    "preprocessing"*: {PreprocessParams JSON}}],
 //    "anomaly": {"levels": [], "draws"},
 //    "default_sampling_steps", "control_rate_hz",
 //    "env"*: {}, "provenance"*: {}}
+//
+// Camera preprocessing (issue 9): a point-cloud modality's "preprocessing"
+// holds the parameters its training clouds were preprocessed with
+// (common/pointcloud/params.h); the server applies them to raw camera clouds.
+// Files written before the key existed carry them only as the simulator's
+// env config, "env.preprocessing": FromJson adopts those for the modality
+// named "pcd_partial" (the camera cloud) when their num_points matches.
 //
 // Thread-safety: a plain value type; const methods are safe to call
 // concurrently.
@@ -32,6 +40,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "common/pointcloud/params.h"
 #include "nlohmann/json.hpp"
 
 namespace mdf {
@@ -70,6 +79,11 @@ struct ModalityConfig {
   std::array<float, 3> cloud_center = {0.0f, 0.0f, 0.0f};
   float cloud_scale = 1.0f;  // > 0.
   std::optional<NominalScore> anomaly_nominal;
+  // Point cloud only, optional: how a raw camera cloud becomes this
+  // modality's N points — the preprocessing its training data went through
+  // (num_points == this modality's num_points). Absent: only model-ready
+  // clouds are accepted for this modality.
+  std::optional<pointcloud::PreprocessParams> preprocessing;
 };
 
 struct TransformerConfig {

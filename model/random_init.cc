@@ -112,6 +112,15 @@ ModelConfig ReferenceConfig() {
     c.modalities[i].cloud_center = {0.55f, 0.0f, 0.1f};
     c.modalities[i].cloud_scale = 0.15f;
   }
+  // The simulated cell's camera preprocessing (sim_client/cell.cc), so raw
+  // camera clouds work against a random reference model too.
+  pointcloud::PreprocessParams camera;
+  camera.crop_min = {0.35f, -0.30f, 0.003f};
+  camera.crop_max = {0.80f, 0.30f, 0.30f};
+  camera.voxel_size = 0.004f;
+  camera.num_points = 512;
+  camera.seed = 0;
+  c.modalities[0].preprocessing = camera;
   c.provenance = {{"generator", "ReferenceConfig"}};
   return c;
 }

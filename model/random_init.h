@@ -24,7 +24,10 @@ ModelConfig TinyConfig();
 // The benchmark / production-size config (issue 3): d_model 256, 4 layers,
 // 4 heads, FFN 1024, t_max 10, K = 1000; modalities pcd_partial 64, pcd_full
 // 64 (point clouds, 512 points), wrench 6, action 6, proprio 16, reward 1.
-// Normalization stats are identity (mean 0, std 1).
+// Normalization stats are identity (mean 0, std 1). pcd_partial carries the
+// simulated cell's camera preprocessing (crop x [0.35, 0.80], y [-0.30,
+// 0.30], z [0.003, 0.30] m, voxel 4 mm, FPS to 512, seed 0), so the server
+// accepts raw camera clouds for it.
 ModelConfig ReferenceConfig();
 
 }  // namespace mdf

@@ -308,10 +308,9 @@ DepthImage DepthCamera::Render(const World& world, std::mt19937_64& rng) const {
   return img;
 }
 
-pointcloud::PointMatrix DepthCamera::ToPointCloud(
+pointcloud::PointMatrix DepthCamera::ToCameraCloud(
     const DepthImage& image) const {
   const CameraConfig& c = config_;
-  const Eigen::Isometry3d pose = c.Pose();
   const double f = c.fx();
   int n = 0;
   for (float d : image.depth) n += d > 0;
@@ -323,10 +322,15 @@ pointcloud::PointMatrix DepthCamera::ToPointCloud(
       if (z <= 0) continue;
       const Eigen::Vector3d p_cam((u + 0.5 - c.cx()) / f * z,
                                   (v + 0.5 - c.cy()) / f * z, z);
-      out.row(k++) = (pose * p_cam).cast<float>().transpose();
+      out.row(k++) = p_cam.cast<float>().transpose();
     }
   }
   return out;
+}
+
+pointcloud::PointMatrix DepthCamera::ToPointCloud(
+    const DepthImage& image) const {
+  return pointcloud::TransformPoints(ToCameraCloud(image), config_.Pose());
 }
 
 }  // namespace mdf::sim

@@ -73,7 +73,12 @@ class DepthCamera {
   // both are zero), so a seeded rng keeps episodes reproducible.
   DepthImage Render(const World& world, std::mt19937_64& rng) const;
 
-  // Back-projects every valid pixel to the base frame (M×3, M = returns).
+  // The raw camera cloud: every valid pixel (ray hit) back-projected in the
+  // camera frame (OpenCV axes, metres), M×3 with M = returns, row-major
+  // pixel order. This is what a real depth camera driver hands a robot.
+  pointcloud::PointMatrix ToCameraCloud(const DepthImage& image) const;
+  // ToCameraCloud moved to the base frame with config().Pose()
+  // (pointcloud::TransformPoints, the transform Preprocess* applies).
   pointcloud::PointMatrix ToPointCloud(const DepthImage& image) const;
 
   const CameraConfig& config() const { return config_; }

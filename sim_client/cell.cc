@@ -28,8 +28,8 @@ double Uniform(std::mt19937_64& rng, double lo, double hi) {
 }  // namespace
 
 CellConfig::CellConfig() {
-  pcd.crop_min = Eigen::Vector3f(0.35f, -0.30f, 0.003f);
-  pcd.crop_max = Eigen::Vector3f(0.80f, 0.30f, 0.30f);
+  pcd.crop_min = {0.35f, -0.30f, 0.003f};
+  pcd.crop_max = {0.80f, 0.30f, 0.30f};
   pcd.voxel_size = 0.004f;
   pcd.num_points = num_points;
 }
@@ -242,10 +242,13 @@ absl::StatusOr<Observation> Cell::Observe() {
   if (!ready_) return absl::FailedPreconditionError("Observe before Reset");
   Observation obs;
   obs.time = steps_ / config_.policy_hz;
-  // pcd_partial: ray-cast depth → base frame → crop → voxel → FPS.
+  // pcd_partial: ray-cast depth → camera-frame cloud → base frame → crop →
+  // voxel → FPS, through the same call the server makes for raw clouds.
   last_depth_ = camera_.Render(*world_, rng_);
-  const pointcloud::PointMatrix raw = camera_.ToPointCloud(last_depth_);
-  auto pcd = pointcloud::Preprocess(raw, config_.pcd);
+  obs.raw_camera_cloud = camera_.ToCameraCloud(last_depth_);
+  obs.camera_to_base = camera_.config().Pose();
+  auto pcd = pointcloud::PreprocessCameraCloud(obs.raw_camera_cloud,
+                                               obs.camera_to_base, config_.pcd);
   if (pcd.ok()) {
     obs.pcd_partial = *std::move(pcd);
   } else if (pcd.status().code() == absl::StatusCode::kFailedPrecondition) {

@@ -56,8 +56,10 @@ struct CellConfig {
   WorldConfig world;
   ControllerGains gains;
   CameraConfig camera;
-  pointcloud::PreprocessParams pcd;  // crop/voxel/FPS for pcd_partial
-  int num_points = 512;              // pcd_partial and pcd_full size
+  // Camera-cloud preprocessing for pcd_partial (crop/voxel/outlier/FPS),
+  // recorded in the dataset env config and, by the trainer, in the model.
+  pointcloud::PreprocessParams pcd;
+  int num_points = 512;  // pcd_partial and pcd_full size
 
   double policy_hz = 10.0;
   double episode_seconds = 15.0;
@@ -97,9 +99,17 @@ struct Observation {
   Eigen::Matrix<double, kProprioDim, 1> proprio;
   double reward = 0.0;  // of the current state
   bool success = false;
-  // False when the camera saw nothing inside the crop box; pcd_partial is
-  // then all zeros and must be treated as a missing sensor.
+  // False when the camera saw too little inside the crop box (fewer than
+  // num_points points, pointcloud::Preprocess FAILED_PRECONDITION);
+  // pcd_partial is then all zeros and must be treated as a missing sensor.
   bool pcd_partial_valid = true;
+  // The raw camera cloud pcd_partial was made from: every ray hit in the
+  // camera frame (DepthCamera::ToCameraCloud), and the camera pose in the
+  // base frame. pcd_partial == pointcloud::PreprocessCameraCloud(
+  // raw_camera_cloud, camera_to_base, config().pcd) bit for bit: what a thin
+  // client sends instead (issue 9) and the server preprocesses identically.
+  pointcloud::PointMatrix raw_camera_cloud;
+  Eigen::Isometry3d camera_to_base = Eigen::Isometry3d::Identity();
   double time = 0.0;  // s since reset
 };
 

@@ -199,8 +199,9 @@ absl::Status Bench() {
       // Time the sensing parts again on the same state, separately.
       const DepthImage img = cell->camera().Render(cell->world(), rng);
       auto t2 = Clock::now();
-      const pointcloud::PointMatrix raw = cell->camera().ToPointCloud(img);
-      auto pcd = pointcloud::Preprocess(raw, c.pcd);
+      const pointcloud::PointMatrix raw = cell->camera().ToCameraCloud(img);
+      auto pcd = pointcloud::PreprocessCameraCloud(
+          raw, cell->camera().config().Pose(), c.pcd);
       auto t3 = Clock::now();
       MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
       auto t4 = Clock::now();
@@ -224,7 +225,7 @@ absl::Status Bench() {
       "  camera %dx%d, physics %.0f Hz, policy %.0f Hz, one thread\n"
       "  physics+control : %8.3f ms / policy step (%.1f us / physics step)\n"
       "  camera rays     : %8.3f ms / frame (%.2f us / ray)\n"
-      "  PCL crop+voxel+FPS: %6.3f ms / frame (%.0f raw points in)\n"
+      "  PCL transform+crop+voxel+FPS: %6.3f ms / frame (%.0f raw points in)\n"
       "  observe (all sensors): %5.3f ms / step\n"
       "  real-time factor (physics+control+sensing): %.2fx\n",
       episodes, steps, sim_time, c.camera.width, c.camera.height,

@@ -2,12 +2,17 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <limits>
+#include <memory>
 #include <numeric>
 #include <random>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "pcl/filters/farthest_point_sampling.h"
+#include "pcl/filters/statistical_outlier_removal.h"
 #include "pcl/filters/voxel_grid.h"
 #include "pcl/point_cloud.h"
 #include "pcl/point_types.h"
@@ -15,63 +20,70 @@
 namespace mdf::pointcloud {
 namespace {
 
-pcl::PointCloud<pcl::PointXYZ>::Ptr ToPcl(const PointMatrix& points) {
-  auto cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
+using Cloud = pcl::PointCloud<pcl::PointXYZ>;
+
+Cloud::Ptr ToPcl(const PointMatrix& points) {
+  auto cloud = std::make_shared<Cloud>();
   cloud->resize(points.rows());
   for (Eigen::Index i = 0; i < points.rows(); ++i) {
     (*cloud)[i] = pcl::PointXYZ(points(i, 0), points(i, 1), points(i, 2));
   }
   cloud->width = static_cast<uint32_t>(points.rows());
-  cloud->height = 1;
+  cloud->height = 1;  // Unorganized: PCL then searches with a k-d tree.
   cloud->is_dense = true;
   return cloud;
 }
 
-nlohmann::json Vec(const Eigen::Vector3f& v) { return {v.x(), v.y(), v.z()}; }
+PointMatrix FromPcl(const Cloud& cloud) {
+  PointMatrix out(static_cast<Eigen::Index>(cloud.size()), 3);
+  for (size_t i = 0; i < cloud.size(); ++i) {
+    out.row(static_cast<Eigen::Index>(i)) << cloud[i].x, cloud[i].y, cloud[i].z;
+  }
+  return out;
+}
+
+std::string Box(const Eigen::Vector3f& lo, const Eigen::Vector3f& hi) {
+  return absl::StrFormat("[%g, %g] x [%g, %g] x [%g, %g] m", lo.x(), hi.x(),
+                         lo.y(), hi.y(), lo.z(), hi.z());
+}
 
 }  // namespace
 
-void to_json(nlohmann::json& j, const PreprocessParams& p) {
-  j = nlohmann::json{{"crop_min", Vec(p.crop_min)},
-                     {"crop_max", Vec(p.crop_max)},
-                     {"voxel_size", p.voxel_size},
-                     {"num_points", p.num_points},
-                     {"seed", p.seed}};
+absl::Status CheckRigid(const Eigen::Isometry3d& camera_to_base,
+                        double tolerance) {
+  const Eigen::Matrix3d r = camera_to_base.linear();
+  if (!r.allFinite() || !camera_to_base.translation().allFinite()) {
+    return absl::InvalidArgumentError(
+        "not a rigid transform: it has a NaN/Inf entry");
+  }
+  const double orth =
+      (r.transpose() * r - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  if (orth > tolerance) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "not a rigid transform: the rotation is not orthonormal "
+        "(max |R^T R - I| = %.3g, tolerance %.1g)",
+        orth, tolerance));
+  }
+  const double det = r.determinant();
+  if (std::abs(det - 1.0) > tolerance) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "not a rigid transform: det R = %.6g, expected +1 (a reflection, "
+        "not a rotation)",
+        det));
+  }
+  return absl::OkStatus();
 }
 
-void from_json(const nlohmann::json& j, PreprocessParams& p) {
-  auto vec = [&](const char* key, Eigen::Vector3f& out) {
-    if (!j.contains(key)) return;
-    const auto& a = j.at(key);
-    if (!a.is_array() || a.size() != 3) {
-      throw nlohmann::json::type_error::create(
-          302, absl::StrCat(key, " must be an array of 3 numbers"), &a);
-    }
-    for (int i = 0; i < 3; ++i) out[i] = a.at(i).get<float>();
-  };
-  vec("crop_min", p.crop_min);
-  vec("crop_max", p.crop_max);
-  if (j.contains("voxel_size")) p.voxel_size = j.at("voxel_size").get<float>();
-  if (j.contains("num_points")) p.num_points = j.at("num_points").get<int>();
-  if (j.contains("seed")) p.seed = j.at("seed").get<uint32_t>();
-}
-
-absl::StatusOr<PreprocessParams> ParamsFromJson(const nlohmann::json& j) {
-  PreprocessParams p;
-  try {
-    p = j.get<PreprocessParams>();
-  } catch (const nlohmann::json::exception& e) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("pointcloud params: ", e.what()));
+PointMatrix TransformPoints(const PointMatrix& points,
+                            const Eigen::Isometry3d& transform) {
+  const Eigen::Matrix3d r = transform.linear();
+  const Eigen::Vector3d t = transform.translation();
+  PointMatrix out(points.rows(), 3);
+  for (Eigen::Index i = 0; i < points.rows(); ++i) {
+    const Eigen::Vector3d p = points.row(i).transpose().cast<double>();
+    out.row(i) = (r * p + t).cast<float>().transpose();
   }
-  if (p.num_points < 1) {
-    return absl::InvalidArgumentError("pointcloud params: num_points < 1");
-  }
-  if ((p.crop_min.array() > p.crop_max.array()).any()) {
-    return absl::InvalidArgumentError(
-        "pointcloud params: crop_min > crop_max on some axis");
-  }
-  return p;
+  return out;
 }
 
 PointMatrix CropBox(const PointMatrix& points, const Eigen::Vector3f& min,
@@ -92,18 +104,43 @@ PointMatrix CropBox(const PointMatrix& points, const Eigen::Vector3f& min,
   return out;
 }
 
-PointMatrix VoxelDownsample(const PointMatrix& points, float leaf) {
+absl::StatusOr<PointMatrix> VoxelDownsample(const PointMatrix& points,
+                                            float leaf) {
   if (leaf <= 0.0f || points.rows() == 0) return points;
+  // pcl::VoxelGrid's own overflow test (voxel_grid.hpp), done first because
+  // PCL answers it with a warning and the unfiltered cloud.
+  const Eigen::Vector3f lo = points.colwise().minCoeff().transpose();
+  const Eigen::Vector3f hi = points.colwise().maxCoeff().transpose();
+  const float inverse = 1.0f / leaf;
+  int64_t cells = 1;
+  for (int k = 0; k < 3; ++k) {
+    cells *= static_cast<int64_t>((hi[k] - lo[k]) * inverse) + 1;
+    if (cells > std::numeric_limits<int32_t>::max()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "voxel_size ", leaf, " m is too small for a cloud spanning ",
+          Box(lo, hi), " (more than 2^31 voxels); crop it first"));
+    }
+  }
   pcl::VoxelGrid<pcl::PointXYZ> grid;
   grid.setInputCloud(ToPcl(points));
   grid.setLeafSize(leaf, leaf, leaf);
-  pcl::PointCloud<pcl::PointXYZ> out;
+  Cloud out;
   grid.filter(out);
-  PointMatrix result(static_cast<Eigen::Index>(out.size()), 3);
-  for (size_t i = 0; i < out.size(); ++i) {
-    result.row(static_cast<Eigen::Index>(i)) << out[i].x, out[i].y, out[i].z;
-  }
-  return result;
+  return FromPcl(out);
+}
+
+PointMatrix RemoveStatisticalOutliers(const PointMatrix& points, int neighbors,
+                                      float std_ratio) {
+  // PCL reads neighbors + 1 search results per point without checking how
+  // many it got, so small clouds are returned as they are.
+  if (neighbors <= 0 || points.rows() <= neighbors) return points;
+  pcl::StatisticalOutlierRemoval<pcl::PointXYZ> sor;
+  sor.setInputCloud(ToPcl(points));
+  sor.setMeanK(neighbors);
+  sor.setStddevMulThresh(std_ratio);
+  Cloud out;
+  sor.filter(out);
+  return FromPcl(out);
 }
 
 absl::StatusOr<PointMatrix> FarthestPointSample(const PointMatrix& points,
@@ -142,17 +179,55 @@ absl::StatusOr<PointMatrix> FarthestPointSample(const PointMatrix& points,
 }
 
 absl::StatusOr<PointMatrix> Preprocess(const PointMatrix& points,
-                                       const PreprocessParams& params) {
-  if (params.num_points < 1) {
-    return absl::InvalidArgumentError("Preprocess: num_points < 1");
+                                       const PreprocessParams& params,
+                                       PreprocessStats* stats) {
+  PreprocessStats local;
+  PreprocessStats& s = stats != nullptr ? *stats : local;
+  s = PreprocessStats{};
+  s.input = points.rows();
+  if (absl::Status v = ValidateParams(params); !v.ok()) return v;
+  for (Eigen::Index i = 0; i < points.rows(); ++i) {
+    s.finite += points.row(i).allFinite();
   }
-  const PointMatrix cropped = CropBox(points, params.crop_min, params.crop_max);
-  if (cropped.rows() == 0) {
+  const Eigen::Vector3f crop_min(params.crop_min.data());
+  const Eigen::Vector3f crop_max(params.crop_max.data());
+  const PointMatrix cropped = CropBox(points, crop_min, crop_max);
+  s.cropped = cropped.rows();
+  if (s.finite == 0) {
     return absl::FailedPreconditionError(absl::StrCat(
-        "Preprocess: no points inside the crop box (", points.rows(), " in)"));
+        "no finite point (", s.input, " in, all with a NaN/Inf coordinate)"));
   }
-  return FarthestPointSample(VoxelDownsample(cropped, params.voxel_size),
-                             params.num_points, params.seed);
+  if (s.cropped < params.num_points) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        s.cropped == 0 ? "no point" : absl::StrCat("only ", s.cropped), " of ",
+        s.finite, " finite points inside the workspace crop box ",
+        Box(crop_min, crop_max), " (base frame); at least ", params.num_points,
+        " (the model's point count) are needed"));
+  }
+  absl::StatusOr<PointMatrix> voxels =
+      VoxelDownsample(cropped, params.voxel_size);
+  if (!voxels.ok()) return voxels.status();
+  s.voxels = voxels->rows();
+  const PointMatrix inliers = RemoveStatisticalOutliers(
+      *voxels, params.outlier_neighbors, params.outlier_std_ratio);
+  s.inliers = inliers.rows();
+  s.padded = s.inliers < params.num_points;
+  return FarthestPointSample(inliers, params.num_points, params.seed);
+}
+
+absl::StatusOr<PointMatrix> PreprocessCameraCloud(
+    const PointMatrix& camera_points, const Eigen::Isometry3d& camera_to_base,
+    const PreprocessParams& params, PreprocessStats* stats) {
+  if (stats != nullptr) {
+    *stats = PreprocessStats{};
+    stats->input = camera_points.rows();
+  }
+  if (absl::Status s = CheckRigid(camera_to_base); !s.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("camera_to_base: ", s.message()));
+  }
+  return Preprocess(TransformPoints(camera_points, camera_to_base), params,
+                    stats);
 }
 
 }  // namespace mdf::pointcloud

@@ -18,6 +18,7 @@
 #include <memory>
 #include <numbers>
 #include <numeric>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -26,6 +27,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "common/logging.h"
+#include "common/pointcloud/params.h"
 #include "common/status_macros.h"
 #include "model/anomaly_job.h"
 #include "model/model.h"
@@ -254,6 +256,32 @@ nlohmann::json ParseOrString(const std::string& s) {
   if (s.empty()) return nlohmann::json::object();
   auto j = nlohmann::json::parse(s, nullptr, /*allow_exceptions=*/false);
   return j.is_discarded() ? nlohmann::json(s) : j;
+}
+
+// The modality recorded from the depth camera, whose clouds went through the
+// dataset's env.preprocessing (sim_client/cell.cc ToJson).
+constexpr char kCameraModality[] = "pcd_partial";
+
+// The dataset's camera preprocessing (env.preprocessing, written by the
+// simulator), copied into the model file so the server preprocesses raw
+// camera clouds exactly like this training data. None when the env has no
+// such key (e.g. the synthetic generator, whose clouds are made directly);
+// INVALID_ARGUMENT when it is malformed or for another point count.
+absl::StatusOr<std::optional<pointcloud::PreprocessParams>> CameraPreprocessing(
+    const nlohmann::json& env, int num_points) {
+  if (!env.is_object() || !env.contains("preprocessing")) return std::nullopt;
+  absl::StatusOr<pointcloud::PreprocessParams> params =
+      pointcloud::ParamsFromJson(env["preprocessing"]);
+  if (!params.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("dataset env.preprocessing: ", params.status().message()));
+  }
+  if (params->num_points != num_points) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "dataset env.preprocessing.num_points is ", params->num_points,
+        " but the ", kCameraModality, " clouds have ", num_points, " points"));
+  }
+  return *params;
 }
 
 // Center and isotropic scale of a point set [n, 3] (scale = largest
@@ -668,6 +696,10 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       mc.num_points = (*found)["num_points"];
       mc.cloud_center = (*found)["cloud_center"];
       mc.cloud_scale = (*found)["cloud_scale"];
+      if (name == kCameraModality) {
+        MDF_ASSIGN_OR_RETURN(mc.preprocessing,
+                             CameraPreprocessing(config.env, mc.num_points));
+      }
     } else {
       mc.kind = ModalityKind::kVector;
       if (name == "action") {

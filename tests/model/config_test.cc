@@ -87,5 +87,76 @@ TEST(ModelConfigTest, FromJsonNamesMissingKey) {
                        HasSubstr("modalities[0].mean has the wrong type")));
 }
 
+// ---- Camera preprocessing parameters (issue 9) -----------------------------
+
+pointcloud::PreprocessParams CameraParams(int n) {
+  pointcloud::PreprocessParams p;
+  p.crop_min = {0.35f, -0.30f, 0.003f};
+  p.crop_max = {0.80f, 0.30f, 0.30f};
+  p.voxel_size = 0.004f;
+  p.outlier_neighbors = 8;
+  p.outlier_std_ratio = 2.0f;
+  p.num_points = n;
+  p.seed = 3;
+  return p;
+}
+
+TEST(ModelConfigTest, PreprocessingRoundTripsThroughJson) {
+  ModelConfig c = TinyConfig();
+  c.modalities[0].preprocessing = CameraParams(16);
+  const nlohmann::json j = c.ToJson();
+  EXPECT_TRUE(j["modalities"][0].contains("preprocessing"));
+  EXPECT_FALSE(j["modalities"][1].contains("preprocessing"));
+  absl::StatusOr<ModelConfig> back = ModelConfig::FromJson(j);
+  ASSERT_THAT(back, IsOk());
+  ASSERT_TRUE(back->modalities[0].preprocessing.has_value());
+  EXPECT_TRUE(*back->modalities[0].preprocessing == CameraParams(16));
+  EXPECT_FALSE(back->modalities[1].preprocessing.has_value());
+  EXPECT_EQ(back->ToJson(), j);
+}
+
+TEST(ModelConfigTest, ReferenceConfigCarriesTheCellsCameraPreprocessing) {
+  const ModelConfig c = ReferenceConfig();
+  ASSERT_TRUE(c.modalities[0].preprocessing.has_value());
+  EXPECT_EQ(c.modalities[0].preprocessing->num_points, 512);
+  EXPECT_FALSE(c.modalities[1].preprocessing.has_value());  // pcd_full
+}
+
+TEST(ModelConfigTest, BadPreprocessingIsRejectedNamingTheField) {
+  ModelConfig c = TinyConfig();
+  c.modalities[0].preprocessing = CameraParams(512);  // Model has 16.
+  EXPECT_THAT(c.Validate(),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("modalities[0].preprocessing.num_points")));
+  c = TinyConfig();
+  c.modalities[1].preprocessing = CameraParams(16);  // wrench: a vector.
+  EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("modalities[1].preprocessing")));
+  c = TinyConfig();
+  nlohmann::json j = c.ToJson();
+  j["modalities"][0]["preprocessing"] = {{"voxel_size", "big"}};
+  EXPECT_THAT(ModelConfig::FromJson(j),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("modalities[0].preprocessing")));
+}
+
+TEST(ModelConfigTest, LegacyEnvPreprocessingIsAdoptedForPcdPartial) {
+  // Model files trained before modalities carried "preprocessing": only the
+  // simulator's env config has it.
+  nlohmann::json j = TinyConfig().ToJson();
+  j["env"] = {{"task", "peg_insertion"},
+              {"preprocessing", nlohmann::json(CameraParams(16))}};
+  absl::StatusOr<ModelConfig> c = ModelConfig::FromJson(j);
+  ASSERT_THAT(c, IsOk());
+  ASSERT_EQ(c->modalities[0].name, "pcd_partial");
+  ASSERT_TRUE(c->modalities[0].preprocessing.has_value());
+  EXPECT_TRUE(*c->modalities[0].preprocessing == CameraParams(16));
+  // Another point count than the modality's: not adopted.
+  j["env"]["preprocessing"]["num_points"] = 512;
+  c = ModelConfig::FromJson(j);
+  ASSERT_THAT(c, IsOk());
+  EXPECT_FALSE(c->modalities[0].preprocessing.has_value());
+}
+
 }  // namespace
 }  // namespace mdf

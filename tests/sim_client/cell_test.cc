@@ -194,8 +194,8 @@ TEST(CellTest, ObservationHasDesignShapesAndProprioLayout) {
   const auto& p = cell->config().pcd;
   for (Eigen::Index i = 0; i < obs->pcd_partial.rows(); ++i) {
     const Eigen::Vector3f x = obs->pcd_partial.row(i).transpose();
-    EXPECT_TRUE((x.array() >= p.crop_min.array()).all() &&
-                (x.array() <= p.crop_max.array()).all());
+    EXPECT_TRUE((x.array() >= Eigen::Array3f(p.crop_min.data())).all() &&
+                (x.array() <= Eigen::Array3f(p.crop_max.data())).all());
   }
   EXPECT_FALSE(obs->success);
 }

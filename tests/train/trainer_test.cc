@@ -8,10 +8,12 @@
 #include <filesystem>
 #include <string>
 
+#include "common/pointcloud/params.h"
 #include "common/status_matchers.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "model/model.h"
+#include "model/train/h5_dataset.h"
 #include "model/train/synth.h"
 
 namespace mdf::train {
@@ -160,6 +162,63 @@ TEST_F(TrainerTest, ErrorsNameTheProblem) {
   mo = Mdf(ok.out_path, "err2.safetensors");
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
                                      HasSubstr("mdf_train ae")));
+}
+
+// A dataset whose env config records the camera preprocessing (as the
+// simulator's does): the synthetic episodes of data_ with `params` as
+// env.preprocessing.
+std::string DatasetWithPreprocessing(
+    const std::string& name, const pointcloud::PreprocessParams& params) {
+  const std::string path =
+      ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_" + name;
+  SynthOptions so;
+  so.num_episodes = 6;
+  so.episode_length = 12;
+  so.num_points = 256;
+  so.seed = 1;
+  nlohmann::json env = SynthEnvJson(so);
+  env["preprocessing"] = params;
+  auto writer =
+      H5DatasetWriter::Create(path, env.dump(), SynthModalitiesJson(so).dump());
+  EXPECT_THAT(writer, IsOk());
+  std::vector<std::string> train, valid;
+  for (int i = 0; i < so.num_episodes; ++i) {
+    const Episode ep = GenerateSynthEpisode(so, i);
+    EXPECT_THAT((*writer)->WriteEpisode(ep), IsOk());
+    (i < 4 ? train : valid).push_back(ep.name);
+  }
+  EXPECT_THAT((*writer)->Close(train, valid), IsOk());
+  return path;
+}
+
+TEST_F(TrainerTest, DatasetCameraPreprocessingIsCopiedIntoTheModelFile) {
+  pointcloud::PreprocessParams params;
+  params.crop_min = {0.3f, -0.2f, 0.01f};
+  params.crop_max = {0.7f, 0.2f, 0.4f};
+  params.voxel_size = 0.005f;
+  params.num_points = 256;
+  params.seed = 9;
+  const AeOptions ae = Ae("pre_ae.safetensors");
+  ASSERT_THAT(TrainAutoencoder(ae), IsOk());
+  MdfOptions mo = Mdf(ae.out_path, "pre.safetensors");
+  mo.data_path = DatasetWithPreprocessing("pre.h5", params);
+  mo.optim.steps = 2;
+  ASSERT_THAT(TrainMdf(mo), IsOk());
+  auto model = Model::Load(mo.out_path);
+  ASSERT_THAT(model, IsOk());
+  const ModelConfig& c = (*model)->config();
+  ASSERT_EQ(c.modalities[0].name, "pcd_partial");
+  ASSERT_TRUE(c.modalities[0].preprocessing.has_value());
+  EXPECT_TRUE(*c.modalities[0].preprocessing == params);
+  EXPECT_FALSE(c.modalities[1].preprocessing.has_value());  // pcd_full
+
+  // Parameters for another point count than the clouds: a clear error.
+  params.num_points = 512;
+  mo.data_path = DatasetWithPreprocessing("pre_bad.h5", params);
+  mo.out_path += ".bad";
+  EXPECT_THAT(TrainMdf(mo),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("env.preprocessing.num_points")));
 }
 
 }  // namespace

@@ -5,6 +5,7 @@
 #include <numeric>
 #include <random>
 
+#include "common/pointcloud/synthetic_scene.h"
 #include "common/status_matchers.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
@@ -14,6 +15,7 @@ namespace {
 
 using ::mdf::testing::IsOk;
 using ::mdf::testing::StatusIs;
+using ::testing::HasSubstr;
 
 PointMatrix RandomCloud(int n, uint32_t seed, float lo, float hi) {
   std::mt19937 rng(seed);
@@ -69,7 +71,9 @@ TEST(VoxelDownsampleTest, OnePointPerOccupiedVoxel) {
   // 1000 points inside one 1 cm voxel plus one far away → 2 centroids.
   PointMatrix cloud = RandomCloud(1001, 2, 0.001f, 0.009f);
   cloud.row(1000) << 0.5f, 0.5f, 0.5f;
-  EXPECT_EQ(VoxelDownsample(cloud, 0.01f).rows(), 2);
+  auto out = VoxelDownsample(cloud, 0.01f);
+  ASSERT_THAT(out, IsOk());
+  EXPECT_EQ(out->rows(), 2);
 }
 
 TEST(FarthestPointSampleTest, ReturnsExactlyNFromLargerAndSmallerClouds) {
@@ -103,8 +107,8 @@ TEST(FarthestPointSampleTest, CoversTheCloudBetterThanRandomSampling) {
 TEST(PreprocessTest, DeterministicExactlyNAndInsideCrop) {
   const PointMatrix cloud = RandomCloud(20000, 6, -1, 1);
   PreprocessParams p;
-  p.crop_min = Eigen::Vector3f(-0.5f, -0.5f, -0.5f);
-  p.crop_max = Eigen::Vector3f(0.5f, 0.5f, 0.5f);
+  p.crop_min = {-0.5f, -0.5f, -0.5f};
+  p.crop_max = {0.5f, 0.5f, 0.5f};
   p.voxel_size = 0.02f;
   auto a = Preprocess(cloud, p);
   auto b = Preprocess(cloud, p);
@@ -117,17 +121,19 @@ TEST(PreprocessTest, DeterministicExactlyNAndInsideCrop) {
 
 TEST(PreprocessTest, NothingInsideCropIsFailedPrecondition) {
   PreprocessParams p;
-  p.crop_min = Eigen::Vector3f::Constant(5);
-  p.crop_max = Eigen::Vector3f::Constant(6);
+  p.crop_min = {5, 5, 5};
+  p.crop_max = {6, 6, 6};
   EXPECT_THAT(Preprocess(RandomCloud(100, 8, 0, 1), p),
               StatusIs(absl::StatusCode::kFailedPrecondition));
 }
 
 TEST(PreprocessParamsTest, JsonRoundTrip) {
   PreprocessParams p;
-  p.crop_min = Eigen::Vector3f(0.1f, -0.2f, 0.0f);
-  p.crop_max = Eigen::Vector3f(0.9f, 0.2f, 0.3f);
+  p.crop_min = {0.1f, -0.2f, 0.0f};
+  p.crop_max = {0.9f, 0.2f, 0.3f};
   p.voxel_size = 0.003f;
+  p.outlier_neighbors = 12;
+  p.outlier_std_ratio = 1.5f;
   p.num_points = 256;
   p.seed = 42;
   const nlohmann::json j = p;
@@ -138,6 +144,19 @@ TEST(PreprocessParamsTest, JsonRoundTrip) {
   EXPECT_EQ(back->voxel_size, p.voxel_size);
   EXPECT_EQ(back->num_points, 256);
   EXPECT_EQ(back->seed, 42u);
+  EXPECT_EQ(back->outlier_neighbors, 12);
+  EXPECT_EQ(back->outlier_std_ratio, 1.5f);
+  EXPECT_TRUE(*back == p);
+}
+
+TEST(PreprocessParamsTest, JsonWithoutOutlierKeysReadsAsOutlierRemovalOff) {
+  // What datasets recorded before outlier removal existed carry.
+  auto p = ParamsFromJson(nlohmann::json::parse(
+      R"({"crop_min": [0.35, -0.3, 0.003], "crop_max": [0.8, 0.3, 0.3],
+          "voxel_size": 0.004, "num_points": 512, "seed": 0})"));
+  ASSERT_THAT(p, IsOk());
+  EXPECT_EQ(p->outlier_neighbors, 0);
+  EXPECT_EQ(p->crop_min[2], 0.003f);
 }
 
 TEST(PreprocessParamsTest, RejectsBadJson) {
@@ -148,6 +167,249 @@ TEST(PreprocessParamsTest, RejectsBadJson) {
   EXPECT_THAT(ParamsFromJson(nlohmann::json{{"crop_min", {1, 1, 1}},
                                             {"crop_max", {0, 0, 0}}}),
               StatusIs(absl::StatusCode::kInvalidArgument));
+  EXPECT_THAT(ParamsFromJson(nlohmann::json{{"outlier_neighbors", 8},
+                                            {"outlier_std_ratio", 0}}),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("outlier_std_ratio")));
+  EXPECT_THAT(ParamsFromJson(nlohmann::json{{"outlier_neighbors", -1}}),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("outlier_neighbors")));
+  EXPECT_THAT(ParamsFromJson(nlohmann::json::array()),
+              StatusIs(absl::StatusCode::kInvalidArgument));
+}
+
+// ---- The camera pipeline on a synthetic scene (issue 9) --------------------
+
+bool Inside(const Eigen::Vector3f& p, const Eigen::Vector3f& lo,
+            const Eigen::Vector3f& hi, float margin) {
+  return (p.array() >= lo.array() - margin).all() &&
+         (p.array() <= hi.array() + margin).all();
+}
+
+class CameraPipelineTest : public ::testing::Test {
+ protected:
+  SyntheticScene scene_ = MakeSyntheticScene(50000, 11);
+  PreprocessParams params_ = SyntheticSceneParams(512);
+};
+
+TEST_F(CameraPipelineTest, KeepsOnlyTheBoxInsideTheCropAndReturnsExactlyN) {
+  PreprocessStats stats;
+  auto out = PreprocessCameraCloud(scene_.camera_points, scene_.camera_to_base,
+                                   params_, &stats);
+  ASSERT_THAT(out, IsOk());
+  ASSERT_EQ(out->rows(), 512);
+  EXPECT_EQ(stats.input, 50000);
+  EXPECT_EQ(stats.finite, 50000 - scene_.num_nan);
+  EXPECT_GT(scene_.num_nan, 0);
+  // Table, clutter and wall are cropped away: what is left is on the box.
+  EXPECT_GT(stats.cropped, 15000);
+  EXPECT_LT(stats.cropped, 22000);
+  EXPECT_GT(stats.voxels, 512);
+  EXPECT_LT(stats.voxels, stats.cropped);
+  EXPECT_FALSE(stats.padded);
+  const Eigen::Vector3f lo(params_.crop_min.data()),
+      hi(params_.crop_max.data());
+  for (Eigen::Index i = 0; i < out->rows(); ++i) {
+    const Eigen::Vector3f p = out->row(i).transpose();
+    EXPECT_TRUE(Inside(p, lo, hi, 0.0f)) << p.transpose();
+    // Voxel centroids of surface points stay within a voxel of the box.
+    EXPECT_TRUE(Inside(p, scene_.box_min, scene_.box_max, params_.voxel_size))
+        << p.transpose() << " is not on the box";
+  }
+}
+
+TEST_F(CameraPipelineTest, FarthestPointSamplingCoversTheBoxBetterThanRandom) {
+  // Coverage of the voxelized box (the set FPS samples from).
+  const PointMatrix base =
+      TransformPoints(scene_.camera_points, scene_.camera_to_base);
+  const PointMatrix cropped =
+      CropBox(base, Eigen::Vector3f(params_.crop_min.data()),
+              Eigen::Vector3f(params_.crop_max.data()));
+  auto voxels = VoxelDownsample(cropped, params_.voxel_size);
+  ASSERT_THAT(voxels, IsOk());
+  auto fps = PreprocessCameraCloud(scene_.camera_points, scene_.camera_to_base,
+                                   params_);
+  ASSERT_THAT(fps, IsOk());
+  std::mt19937 rng(3);
+  std::vector<Eigen::Index> idx(voxels->rows());
+  std::iota(idx.begin(), idx.end(), Eigen::Index{0});
+  std::shuffle(idx.begin(), idx.end(), rng);
+  PointMatrix random(512, 3);
+  for (int i = 0; i < 512; ++i) random.row(i) = voxels->row(idx[i]);
+  const float r_fps = CoverageRadius(*voxels, *fps);
+  const float r_rand = CoverageRadius(*voxels, random);
+  EXPECT_LT(r_fps, 0.7f * r_rand) << r_fps << " vs " << r_rand;
+}
+
+TEST_F(CameraPipelineTest, IsDeterministicAndEqualsTransformThenPreprocess) {
+  auto a = PreprocessCameraCloud(scene_.camera_points, scene_.camera_to_base,
+                                 params_);
+  auto b = PreprocessCameraCloud(scene_.camera_points, scene_.camera_to_base,
+                                 params_);
+  auto c = Preprocess(
+      TransformPoints(scene_.camera_points, scene_.camera_to_base), params_);
+  ASSERT_THAT(a, IsOk());
+  ASSERT_THAT(b, IsOk());
+  ASSERT_THAT(c, IsOk());
+  EXPECT_TRUE(*a == *b);
+  EXPECT_TRUE(*a == *c);
+}
+
+TEST_F(CameraPipelineTest, NanPointsAreDroppedWithoutChangingTheResult) {
+  PointMatrix finite(scene_.camera_points.rows() - scene_.num_nan, 3);
+  Eigen::Index k = 0;
+  for (Eigen::Index i = 0; i < scene_.camera_points.rows(); ++i) {
+    if (scene_.camera_points.row(i).allFinite()) {
+      finite.row(k++) = scene_.camera_points.row(i);
+    }
+  }
+  auto with_nan = PreprocessCameraCloud(scene_.camera_points,
+                                        scene_.camera_to_base, params_);
+  auto without = PreprocessCameraCloud(finite, scene_.camera_to_base, params_);
+  ASSERT_THAT(with_nan, IsOk());
+  ASSERT_THAT(without, IsOk());
+  EXPECT_TRUE(*with_nan == *without);
+}
+
+TEST_F(CameraPipelineTest, AllNanIsFailedPrecondition) {
+  const PointMatrix nan =
+      PointMatrix::Constant(1000, 3, std::numeric_limits<float>::quiet_NaN());
+  EXPECT_THAT(PreprocessCameraCloud(nan, scene_.camera_to_base, params_),
+              StatusIs(absl::StatusCode::kFailedPrecondition,
+                       HasSubstr("no finite point")));
+}
+
+TEST_F(CameraPipelineTest, AllPointsOutsideTheWorkspaceIsFailedPrecondition) {
+  // The camera pointed the other way: the same points, all behind it.
+  Eigen::Isometry3d away = scene_.camera_to_base;
+  away.translation() += Eigen::Vector3d(5, 0, 0);
+  PreprocessStats stats;
+  EXPECT_THAT(
+      PreprocessCameraCloud(scene_.camera_points, away, params_, &stats),
+      StatusIs(absl::StatusCode::kFailedPrecondition,
+               HasSubstr("no point of")));
+  EXPECT_EQ(stats.cropped, 0);
+}
+
+TEST_F(CameraPipelineTest, FewerThanNInsideTheCropIsFailedPrecondition) {
+  const SyntheticScene small = MakeSyntheticScene(1000, 12);  // ~400 on box.
+  PreprocessStats stats;
+  EXPECT_THAT(PreprocessCameraCloud(small.camera_points, small.camera_to_base,
+                                    params_, &stats),
+              StatusIs(absl::StatusCode::kFailedPrecondition,
+                       HasSubstr("at least 512")));
+  EXPECT_GT(stats.cropped, 0);
+  EXPECT_LT(stats.cropped, 512);
+}
+
+TEST_F(CameraPipelineTest, FewerThanNVoxelsIsPaddedLikeTheTrainingData) {
+  PreprocessParams coarse = params_;
+  coarse.voxel_size = 0.02f;  // A few dozen voxels on the box.
+  PreprocessStats stats;
+  auto out = PreprocessCameraCloud(scene_.camera_points, scene_.camera_to_base,
+                                   coarse, &stats);
+  ASSERT_THAT(out, IsOk());
+  EXPECT_EQ(out->rows(), 512);
+  EXPECT_TRUE(stats.padded);
+  EXPECT_LT(stats.voxels, 512);
+}
+
+TEST_F(CameraPipelineTest, NonRigidCameraPosesAreInvalidArgument) {
+  Eigen::Isometry3d scaled = scene_.camera_to_base;
+  scaled.linear() *= 1.01;
+  Eigen::Isometry3d sheared = scene_.camera_to_base;
+  sheared.linear()(0, 1) += 0.05;
+  Eigen::Isometry3d mirrored = scene_.camera_to_base;
+  mirrored.linear().col(0) *= -1.0;
+  Eigen::Isometry3d nan = scene_.camera_to_base;
+  nan.translation().x() = std::numeric_limits<double>::quiet_NaN();
+  for (const auto& [pose, what] :
+       {std::pair{scaled, "orthonormal"}, std::pair{sheared, "orthonormal"},
+        std::pair{mirrored, "det R"}, std::pair{nan, "NaN"}}) {
+    EXPECT_THAT(CheckRigid(pose),
+                StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr(what)));
+    EXPECT_THAT(PreprocessCameraCloud(scene_.camera_points, pose, params_),
+                StatusIs(absl::StatusCode::kInvalidArgument,
+                         HasSubstr("camera_to_base: not a rigid transform")));
+  }
+  EXPECT_THAT(CheckRigid(scene_.camera_to_base), IsOk());
+}
+
+TEST(OutlierRemovalTest, DropsIsolatedPointsAndKeepsTheSurface) {
+  // A dense 1 cm-spaced grid on a plane plus 20 isolated points above it.
+  PointMatrix cloud(400 + 20, 3);
+  for (int i = 0; i < 400; ++i) {
+    cloud.row(i) << 0.01f * (i % 20), 0.01f * (i / 20), 0.0f;
+  }
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<float> u(0.0f, 0.2f);
+  for (int i = 400; i < 420; ++i) cloud.row(i) << u(rng), u(rng), 0.1f + u(rng);
+  const PointMatrix kept = RemoveStatisticalOutliers(cloud, 8, 1.0f);
+  int outliers_kept = 0;
+  for (Eigen::Index i = 0; i < kept.rows(); ++i) {
+    outliers_kept += kept(i, 2) > 0.05f;
+  }
+  EXPECT_EQ(outliers_kept, 0);
+  EXPECT_GE(kept.rows(), 380);  // Grid corners may go, the plane stays.
+  EXPECT_EQ(RemoveStatisticalOutliers(cloud, 0, 1.0f).rows(), 420);
+  // Not more points than neighbours: returned as is (PCL would read past its
+  // search results).
+  EXPECT_EQ(RemoveStatisticalOutliers(cloud.topRows(5), 8, 1.0f).rows(), 5);
+}
+
+TEST_F(CameraPipelineTest, OutlierRemovalRunsAfterTheVoxelGridWhenEnabled) {
+  SyntheticScene noisy = scene_;
+  // Sprinkle isolated returns (flying pixels) inside the workspace.
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<double> x(0.40, 0.75), y(-0.25, 0.25),
+      z(0.12, 0.28);
+  const Eigen::Isometry3d to_camera = noisy.camera_to_base.inverse();
+  for (int i = 0; i < 40; ++i) {
+    noisy.camera_points.row(i) =
+        (to_camera * Eigen::Vector3d(x(rng), y(rng), z(rng)))
+            .cast<float>()
+            .transpose();
+  }
+  auto count_off_box = [&](const PointMatrix& m) {
+    int n = 0;
+    for (Eigen::Index i = 0; i < m.rows(); ++i) {
+      n += !Inside(m.row(i).transpose(), noisy.box_min, noisy.box_max, 0.01f);
+    }
+    return n;
+  };
+  auto plain =
+      PreprocessCameraCloud(noisy.camera_points, noisy.camera_to_base, params_);
+  PreprocessParams with_sor = params_;
+  with_sor.outlier_neighbors = 8;
+  with_sor.outlier_std_ratio = 1.0f;
+  PreprocessStats stats;
+  auto cleaned = PreprocessCameraCloud(noisy.camera_points,
+                                       noisy.camera_to_base, with_sor, &stats);
+  ASSERT_THAT(plain, IsOk());
+  ASSERT_THAT(cleaned, IsOk());
+  EXPECT_GT(count_off_box(*plain), 10);  // FPS loves isolated points.
+  EXPECT_EQ(count_off_box(*cleaned), 0);
+  EXPECT_LT(stats.inliers, stats.voxels);
+}
+
+TEST(VoxelDownsampleTest, TooManyVoxelsIsInvalidArgumentNotASilentNoOp) {
+  PointMatrix cloud(2, 3);
+  cloud << 0, 0, 0, 100, 100, 100;
+  EXPECT_THAT(
+      VoxelDownsample(cloud, 0.001f),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("too small")));
+}
+
+TEST(TransformPointsTest, AppliesRotationThenTranslation) {
+  Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+  t.linear() = Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ()).matrix();
+  t.translation() = Eigen::Vector3d(1, 2, 3);
+  PointMatrix p(1, 3);
+  p << 1, 0, 0;
+  const PointMatrix q = TransformPoints(p, t);
+  EXPECT_NEAR(q(0, 0), 1.0f, 1e-6f);
+  EXPECT_NEAR(q(0, 1), 3.0f, 1e-6f);
+  EXPECT_NEAR(q(0, 2), 3.0f, 1e-6f);
 }
 
 }  // namespace
