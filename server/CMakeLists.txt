@@ -12,11 +12,12 @@ mdf_add_library(mdf_serving
     served_model.cc
     model_manager.cc
     scheduler.cc
+    raw_cloud.cc
     request_builder.cc
     serving_core.cc
     session.cc
   DEPS
-    mdf_model mdf_proto mdf_common
+    mdf_model mdf_pointcloud mdf_proto mdf_common
     absl::status absl::statusor absl::strings absl::synchronization
     absl::time absl::any_invocable
     prometheus-cpp::core)

@@ -54,6 +54,10 @@ ABSL_FLAG(double, session_idle_timeout_s, 10.0,
 ABSL_FLAG(int, max_message_bytes, 64 << 20,
           "largest request/response message; bigger ones get "
           "RESOURCE_EXHAUSTED");
+ABSL_FLAG(int, max_raw_cloud_points, mdf::serving::kDefaultMaxRawCloudPoints,
+          "most points a raw camera point cloud (PointCloud.camera_to_base "
+          "set, preprocessed by the server) may carry; more is "
+          "INVALID_ARGUMENT");
 ABSL_FLAG(double, poll_interval_s, 0.0,
           "rescan the repository for new versions this often (s); 0 = only "
           "on MdfAdmin.ReloadModels");
@@ -96,6 +100,8 @@ int main(int argc, char** argv) {
   options.metrics_address = absl::GetFlag(FLAGS_metrics_address);
   options.models.repository = absl::GetFlag(FLAGS_model_repository);
   options.models.model_name = absl::GetFlag(FLAGS_model_name);
+  options.models.max_raw_cloud_points =
+      absl::GetFlag(FLAGS_max_raw_cloud_points);
   options.models.poll_interval =
       absl::Seconds(absl::GetFlag(FLAGS_poll_interval_s));
   options.core.worker_threads = absl::GetFlag(FLAGS_threads);
@@ -117,10 +123,11 @@ int main(int argc, char** argv) {
   options.tls_client_ca = absl::GetFlag(FLAGS_tls_client_ca);
   if (options.core.scheduler.max_batch_windows < 1 ||
       options.core.scheduler.max_queue < 0 || options.core.worker_threads < 1 ||
-      options.core.scheduler.num_engine_threads < 1) {
+      options.core.scheduler.num_engine_threads < 1 ||
+      options.models.max_raw_cloud_points < 1) {
     spdlog::error(
-        "--max_batch_windows, --threads and --engine_threads must "
-        "be >= 1 and --max_queue >= 0");
+        "--max_batch_windows, --threads, --engine_threads and "
+        "--max_raw_cloud_points must be >= 1 and --max_queue >= 0");
     return 2;
   }
   if (options.tls_cert.empty() != options.tls_key.empty()) {

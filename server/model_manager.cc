@@ -96,7 +96,9 @@ absl::Status ModelManager::LoadVersion(int64_t version,
     served->name = name_;
     served->version = version;
     served->path = path;
-    served->info = MakeModelInfo(name_, version, *model);
+    served->max_raw_cloud_points = options_.max_raw_cloud_points;
+    served->info =
+        MakeModelInfo(name_, version, *model, options_.max_raw_cloud_points);
     served->model = std::move(model);
     std::shared_ptr<const ServedModel> old;
     {

@@ -39,6 +39,8 @@ struct ModelManagerOptions {
   std::string model_name;
   // Repository rescan period; zero = no polling (explicit Reload only).
   absl::Duration poll_interval = absl::ZeroDuration();
+  // Most points a raw camera cloud may carry (ServedModel).
+  int max_raw_cloud_points = kDefaultMaxRawCloudPoints;
   // Called after each successful swap (from the loading thread).
   std::function<void(const ServedModel&)> on_swap;
 };

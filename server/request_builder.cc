@@ -10,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "common/status_macros.h"
+#include "server/raw_cloud.h"
 
 namespace mdf::serving {
 namespace {
@@ -65,33 +66,47 @@ absl::StatusOr<std::vector<float>> VectorFeature(const Model& model, int m,
 
 absl::StatusOr<std::vector<float>> CloudFeature(
     const Model& model, int m, absl::string_view field,
-    const mdf::v1::PointCloud& cloud) {
+    const mdf::v1::PointCloud& cloud, const FrameRules& rules) {
   const ModalityConfig& mc = model.config().modalities[m];
-  if (!cloud.frame_id().empty() && cloud.frame_id() != "base") {
-    return Invalid(field, absl::StrCat("frame_id must be \"base\" (or empty), "
-                                       "got \"",
-                                       cloud.frame_id(), "\""));
-  }
-  if (cloud.num_points() == 0 || cloud.xyz().empty()) {
-    return Invalid(field, absl::StrCat("point cloud has no points; expected ",
-                                       mc.num_points, " points"));
-  }
-  if (static_cast<int>(cloud.num_points()) != mc.num_points) {
-    return Invalid(field,
-                   absl::StrCat("num_points must be ", mc.num_points, " for '",
-                                mc.name, "', got ", cloud.num_points()));
-  }
-  const size_t expected_bytes = static_cast<size_t>(mc.num_points) * 12;
-  if (cloud.xyz().size() != expected_bytes) {
-    return Invalid(
-        field, absl::StrCat("xyz must hold 12 * num_points = ", expected_bytes,
-                            " bytes (packed float32 xyz), "
-                            "got ",
-                            cloud.xyz().size()));
-  }
   std::vector<float> xyz(static_cast<size_t>(mc.num_points) * 3);
-  std::memcpy(xyz.data(), cloud.xyz().data(), expected_bytes);
-  MDF_RETURN_IF_ERROR(CheckFinite(absl::StrCat(field, ".xyz"), xyz));
+  if (IsRawCloud(cloud)) {
+    // Raw camera cloud: the training data's preprocessing, on the server.
+    MDF_ASSIGN_OR_RETURN(
+        pointcloud::PointMatrix points,
+        PreprocessRawCloud(mc, cloud, field, rules.max_raw_cloud_points));
+    std::memcpy(xyz.data(), points.data(), xyz.size() * sizeof(float));
+  } else {
+    const std::string raw_hint =
+        mc.preprocessing.has_value()
+            ? "; or send the raw camera cloud with camera_to_base set and "
+              "the server preprocesses it"
+            : "";
+    if (!cloud.frame_id().empty() && cloud.frame_id() != "base") {
+      return Invalid(field,
+                     absl::StrCat("frame_id must be \"base\" (or empty) for "
+                                  "a model-ready cloud, got \"",
+                                  cloud.frame_id(), "\"", raw_hint));
+    }
+    if (cloud.num_points() == 0 || cloud.xyz().empty()) {
+      return Invalid(field, absl::StrCat("point cloud has no points; expected ",
+                                         mc.num_points, " points"));
+    }
+    if (static_cast<int>(cloud.num_points()) != mc.num_points) {
+      return Invalid(field, absl::StrCat("num_points must be ", mc.num_points,
+                                         " for '", mc.name, "', got ",
+                                         cloud.num_points(), raw_hint));
+    }
+    const size_t expected_bytes = static_cast<size_t>(mc.num_points) * 12;
+    if (cloud.xyz().size() != expected_bytes) {
+      return Invalid(field, absl::StrCat("xyz must hold 12 * num_points = ",
+                                         expected_bytes,
+                                         " bytes (packed float32 xyz), "
+                                         "got ",
+                                         cloud.xyz().size()));
+    }
+    std::memcpy(xyz.data(), cloud.xyz().data(), expected_bytes);
+    MDF_RETURN_IF_ERROR(CheckFinite(absl::StrCat(field, ".xyz"), xyz));
+  }
   MDF_ASSIGN_OR_RETURN(std::vector<float> latent,
                        model.EncodeCloud(m, xyz, mc.num_points));
   MDF_RETURN_IF_ERROR(model.NormalizeFeature(m, latent, latent));
@@ -139,6 +154,12 @@ constexpr const char* kStandardNames[] = {"pcd_partial", "pcd_full", "wrench",
                                           "proprio",     "action",   "reward"};
 
 }  // namespace
+
+FrameRules DefaultFrameRules(const ServedModel& served) {
+  FrameRules rules;
+  rules.max_raw_cloud_points = served.max_raw_cloud_points;
+  return rules;
+}
 
 absl::StatusOr<EncodedFrame> EncodeFrame(const Model& model, const Frame& frame,
                                          const std::string& field,
@@ -199,7 +220,7 @@ absl::StatusOr<EncodedFrame> EncodeFrame(const Model& model, const Frame& frame,
     }
     if (mc.kind == ModalityKind::kPointCloud) {
       MDF_ASSIGN_OR_RETURN(out.features[m],
-                           CloudFeature(model, m, mfield, *f.cloud));
+                           CloudFeature(model, m, mfield, *f.cloud, rules));
     } else if (extras[m] != nullptr) {
       const auto& v = extras[m]->values();
       MDF_ASSIGN_OR_RETURN(
@@ -430,9 +451,9 @@ absl::StatusOr<SampleSpec> BuildSampleActions(
   }
   MDF_ASSIGN_OR_RETURN(const ResolvedSampling sampling,
                        ResolveSampling(model, request.sampling(), "sampling"));
-  MDF_ASSIGN_OR_RETURN(
-      std::vector<EncodedFrame> frames,
-      EncodeFrames(model, request.history(), "history", FrameRules{}));
+  MDF_ASSIGN_OR_RETURN(std::vector<EncodedFrame> frames,
+                       EncodeFrames(model, request.history(), "history",
+                                    DefaultFrameRules(served)));
   PolicyWindow window;
   window.history = request.history_size();
   window.horizon = request.horizon();
@@ -455,9 +476,9 @@ absl::StatusOr<SampleSpec> BuildPredictFuture(
                        RequireModality(config, kAction, "future_actions"));
   MDF_ASSIGN_OR_RETURN(const ResolvedSampling sampling,
                        ResolveSampling(model, request.sampling(), "sampling"));
-  MDF_ASSIGN_OR_RETURN(
-      std::vector<EncodedFrame> frames,
-      EncodeFrames(model, request.history(), "history", FrameRules{}));
+  MDF_ASSIGN_OR_RETURN(std::vector<EncodedFrame> frames,
+                       EncodeFrames(model, request.history(), "history",
+                                    DefaultFrameRules(served)));
   const int h = request.history_size();
   Window w(config, h + request.future_actions_size());
   w.ConditionFrames(frames);
@@ -504,7 +525,7 @@ absl::StatusOr<SampleSpec> BuildEstimateState(
   if (seen.empty()) seen.insert(t_count - 1);
   MDF_ASSIGN_OR_RETURN(const ResolvedSampling sampling,
                        ResolveSampling(model, request.sampling(), "sampling"));
-  FrameRules rules;
+  FrameRules rules = DefaultFrameRules(served);
   rules.ignored.assign(config.num_modalities(), false);
   rules.ignored[pcd_full] = true;
   MDF_ASSIGN_OR_RETURN(std::vector<EncodedFrame> frames,
@@ -529,7 +550,7 @@ absl::StatusOr<SampleSpec> BuildSample(const ServedModel& served,
   }
   MDF_ASSIGN_OR_RETURN(const ResolvedSampling sampling,
                        ResolveSampling(model, request.sampling(), "sampling"));
-  FrameRules rules;
+  FrameRules rules = DefaultFrameRules(served);
   rules.require_nonempty = false;  // A frame may be all targets/discards.
   MDF_ASSIGN_OR_RETURN(std::vector<EncodedFrame> frames,
                        EncodeFrames(model, request.frames(), "frames", rules));
@@ -642,9 +663,9 @@ absl::StatusOr<AnomalySpec> BuildScoreAnomaly(
   }
   spec.seed = request.has_seed() ? request.seed() : ServerChosenSeed();
   spec.z_score = request.z_score();
-  MDF_ASSIGN_OR_RETURN(
-      std::vector<EncodedFrame> frames,
-      EncodeFrames(model, request.frames(), "frames", FrameRules{}));
+  MDF_ASSIGN_OR_RETURN(std::vector<EncodedFrame> frames,
+                       EncodeFrames(model, request.frames(), "frames",
+                                    DefaultFrameRules(served)));
   const int d = config.feature_dim();
   const int num_m = config.num_modalities();
   spec.values.assign(static_cast<size_t>(t_count) * d, 0.0f);

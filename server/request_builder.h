@@ -10,8 +10,13 @@
 // control period ending at frame t, so a chunk's actions[i] is the action
 // cell of t = h + i.
 //
-// Thread-safety: free functions and a value type; point-cloud encoding and
-// decoding run the engine on the calling thread (call them off gRPC threads).
+// Point clouds: a frame's cloud is either model-ready (N base-frame points)
+// or a raw camera cloud (PointCloud.camera_to_base set), which is
+// preprocessed first with the model file's parameters (server/raw_cloud.h).
+//
+// Thread-safety: free functions and a value type; point-cloud preprocessing,
+// encoding and decoding run on the calling thread (call them off gRPC
+// threads).
 #ifndef MDF_SERVER_REQUEST_BUILDER_H_
 #define MDF_SERVER_REQUEST_BUILDER_H_
 
@@ -54,7 +59,13 @@ struct FrameRules {
   std::vector<bool> forbidden;
   // Reject frames that observe nothing.
   bool require_nonempty = true;
+  // Most points a raw camera cloud may carry (ServedModel's limit).
+  int max_raw_cloud_points = kDefaultMaxRawCloudPoints;
 };
+
+// Rules for frames sent to `served`: nothing ignored or forbidden, empty
+// frames rejected, its raw-cloud limit.
+FrameRules DefaultFrameRules(const ServedModel& served);
 
 // Validates and encodes `frame`; `field` names it in errors ("history[3]").
 absl::StatusOr<EncodedFrame> EncodeFrame(const Model& model,

@@ -1,9 +1,11 @@
 #include "server/served_model.h"
 
+#include "server/raw_cloud.h"
+
 namespace mdf::serving {
 
 mdf::v1::ModelInfo MakeModelInfo(const std::string& name, int64_t version,
-                                 const Model& model) {
+                                 const Model& model, int max_raw_cloud_points) {
   const ModelConfig& config = model.config();
   mdf::v1::ModelInfo info;
   info.mutable_model()->set_name(name);
@@ -20,6 +22,10 @@ mdf::v1::ModelInfo MakeModelInfo(const std::string& name, int64_t version,
     mi->set_num_points(mc.kind == ModalityKind::kPointCloud ? mc.num_points
                                                             : 0);
     mi->set_index(m);
+    if (mc.preprocessing.has_value()) {
+      *mi->mutable_raw_cloud_preprocessing() =
+          CloudPreprocessingProto(*mc.preprocessing, max_raw_cloud_points);
+    }
   }
   info.set_t_max(config.transformer.t_max);
   info.set_num_train_steps(config.schedule.num_train_steps);

@@ -16,12 +16,18 @@
 
 namespace mdf::serving {
 
+// Default limit on the points of one raw camera cloud (mdf_server
+// --max_raw_cloud_points): a 640x480 depth image has 307 200 pixels.
+inline constexpr int kDefaultMaxRawCloudPoints = 300000;
+
 struct ServedModel {
   std::string name;
   int64_t version = 0;
   std::string path;
   std::shared_ptr<const Model> model;
   mdf::v1::ModelInfo info;
+  // Most points a raw camera cloud sent to this model may carry.
+  int max_raw_cloud_points = kDefaultMaxRawCloudPoints;
 
   mdf::v1::ModelSpec spec() const {
     mdf::v1::ModelSpec s;
@@ -31,9 +37,11 @@ struct ServedModel {
   }
 };
 
-// ModelInfo of `model` served as name/version (modalities in model order).
-mdf::v1::ModelInfo MakeModelInfo(const std::string& name, int64_t version,
-                                 const Model& model);
+// ModelInfo of `model` served as name/version (modalities in model order),
+// with raw_cloud_preprocessing for modalities whose model file stores it.
+mdf::v1::ModelInfo MakeModelInfo(
+    const std::string& name, int64_t version, const Model& model,
+    int max_raw_cloud_points = kDefaultMaxRawCloudPoints);
 
 }  // namespace mdf::serving
 

@@ -42,7 +42,7 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
   MDF_ASSIGN_OR_RETURN(
       ResolvedSampling sampling,
       ResolveSampling(*served->model, options.sampling(), "open.sampling"));
-  FrameRules rules;
+  FrameRules rules = DefaultFrameRules(*served);
   rules.forbidden.assign(config.num_modalities(), false);
   for (int i = 0; i < options.absent_modalities_size(); ++i) {
     absl::StatusOr<int> m = config.ModalityIndex(options.absent_modalities(i));
