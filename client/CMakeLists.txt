@@ -10,7 +10,8 @@ mdf_add_library(mdf_client
   DEPS
     mdf_proto mdf_common_grpc mdf_common
     gRPC::grpc++ absl::status absl::statusor absl::time absl::synchronization
-    absl::strings)
+    absl::strings
+  PRIVATE_DEPS Eigen3::Eigen)
 
 mdf_add_executable(mdfctl
   SOURCES mdfctl.cc

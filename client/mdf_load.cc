@@ -15,7 +15,9 @@
 // the server's reported denoising time, compute_seconds: so it includes
 // queueing, validation, point-cloud encoding unless --clouds=false, response
 // building and the gRPC round trip), status-code counts, late-chunk rate;
-// --json_out writes the same as JSON.
+// --json_out writes the same as JSON. --raw_cloud_points=N sends raw camera
+// clouds of N points instead of model-ready ones (the server preprocesses
+// them: issue 9), so the two can be timed side by side.
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -62,6 +64,11 @@ ABSL_FLAG(std::string, rpc, "sample_actions",
 ABSL_FLAG(bool, clouds, true,
           "send point clouds (false: vector modalities only, so the "
           "server-overhead figure excludes point-cloud encoding)");
+ABSL_FLAG(int, raw_cloud_points, 0,
+          "send pcd_partial as a raw camera cloud of this many points "
+          "(camera frame + camera_to_base, about 70 % inside the model's "
+          "workspace) for the server to preprocess; 0 = model-ready clouds. "
+          "Needs a model whose ModelInfo has raw_cloud_preprocessing");
 ABSL_FLAG(std::string, json_out, "", "write the report as JSON here");
 
 namespace {
@@ -115,12 +122,40 @@ nlohmann::json Summary(const std::vector<double>& v) {
   return j;
 }
 
+// With --raw_cloud_points, frame t's pcd_partial becomes a raw camera cloud
+// (made once per worker and reused: the server's cost does not depend on
+// the values). Without clouds, none.
+void SetCloud(const mdf::v1::ModelInfo& info, int worker,
+              mdf::v1::Frame* frame) {
+  if (!absl::GetFlag(FLAGS_clouds)) {
+    frame->clear_pcd_partial();
+    return;
+  }
+  const int raw = absl::GetFlag(FLAGS_raw_cloud_points);
+  if (raw <= 0 || !frame->has_pcd_partial()) return;
+  static absl::Mutex mu;
+  static auto* cache = new std::map<int, mdf::v1::PointCloud>();
+  absl::MutexLock lock(&mu);
+  auto it = cache->find(worker);
+  if (it == cache->end()) {
+    for (const mdf::v1::ModalityInfo& m : info.modalities()) {
+      if (m.name() != "pcd_partial") continue;
+      it = cache
+               ->emplace(worker, mdf::client::SyntheticRawCloud(
+                                     m.raw_cloud_preprocessing(), raw,
+                                     static_cast<uint64_t>(worker)))
+               .first;
+    }
+  }
+  *frame->mutable_pcd_partial() = it->second;
+}
+
 mdf::v1::SampleActionsRequest MakeRequest(const mdf::v1::ModelInfo& info,
                                           int worker) {
   mdf::v1::SampleActionsRequest r;
   for (int t = 0; t < absl::GetFlag(FLAGS_history); ++t) {
     *r.add_history() = mdf::client::SyntheticFrame(info, t, worker);
-    if (!absl::GetFlag(FLAGS_clouds)) r.mutable_history(t)->clear_pcd_partial();
+    SetCloud(info, worker, r.mutable_history(t));
   }
   r.set_horizon(absl::GetFlag(FLAGS_horizon));
   r.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
@@ -238,7 +273,7 @@ void RunStreams(mdf::client::MdfClient& client, const mdf::v1::ModelInfo& info,
       while (next < end) {
         std::this_thread::sleep_until(next);
         mdf::v1::Frame frame = mdf::client::SyntheticFrame(info, t + 1, s);
-        if (!absl::GetFlag(FLAGS_clouds)) frame.clear_pcd_partial();
+        SetCloud(info, s, &frame);
         frame.set_timestamp_ns(absl::GetCurrentTimeNanos());
         frame.set_frame_seq(++t);
         if (!(*stream)->Send(frame)) break;
@@ -282,6 +317,17 @@ int main(int argc, char** argv) {
     std::cerr << "GetModelInfo: " << info.status() << "\n";
     return 1;
   }
+  if (absl::GetFlag(FLAGS_raw_cloud_points) > 0) {
+    bool supported = false;
+    for (const mdf::v1::ModalityInfo& m : info->modalities()) {
+      supported |= m.name() == "pcd_partial" && m.has_raw_cloud_preprocessing();
+    }
+    if (!supported) {
+      std::cerr << "--raw_cloud_points: the served model's pcd_partial has "
+                   "no raw_cloud_preprocessing\n";
+      return 2;
+    }
+  }
   Recorder rec;
   const std::string mode = absl::GetFlag(FLAGS_mode);
   const auto start = Clock::now();
@@ -316,6 +362,7 @@ int main(int argc, char** argv) {
                      {"version", info->model().version()}};
   report["duration_s"] = duration;
   report["steps"] = absl::GetFlag(FLAGS_steps);
+  report["raw_cloud_points"] = absl::GetFlag(FLAGS_raw_cloud_points);
   report["history"] = absl::GetFlag(FLAGS_history);
   report["horizon"] = absl::GetFlag(FLAGS_horizon);
   report["codes"] = rec.codes;

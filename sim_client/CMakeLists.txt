@@ -38,7 +38,7 @@ if(TARGET mdf_client)
   mdf_add_library(mdf_sim_runner
     SOURCES closed_loop.cc
     DEPS mdf::mdf_sim mdf::mdf_client mdf::mdf_proto nlohmann_json::nlohmann_json
-    PRIVATE_DEPS mdf::mdf_common absl::strings)
+    PRIVATE_DEPS mdf::mdf_common absl::strings absl::str_format)
   mdf_add_executable(mdf_sim_client
     SOURCES mdf_sim_client_main.cc
     DEPS mdf_sim_runner mdf::mdf_client mdf::mdf_common absl::flags

@@ -7,6 +7,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
 
@@ -27,6 +28,19 @@ void PackCloud(const pointcloud::PointMatrix& points,
   bytes->resize(static_cast<size_t>(points.size()) * sizeof(float));
   // PointMatrix is row-major N×3 float: exactly the wire layout (x86 is LE).
   std::memcpy(bytes->data(), points.data(), bytes->size());
+}
+
+// FNV-1a, 64-bit.
+void Digest(uint64_t& h, const void* data, size_t size) {
+  const auto* p = static_cast<const unsigned char*>(data);
+  for (size_t i = 0; i < size; ++i) {
+    h ^= p[i];
+    h *= 0x100000001b3ull;
+  }
+}
+
+bool Corrupts(const CloudCorruption& c) {
+  return c.translate_m > 0.0 || c.jitter_m > 0.0 || c.dropout > 0.0;
 }
 
 pointcloud::PointMatrix Corrupt(const pointcloud::PointMatrix& in,
@@ -70,16 +84,34 @@ double Percentile(std::vector<double> v, double q) {
 
 }  // namespace
 
+void PackRawCloud(const pointcloud::PointMatrix& camera_points,
+                  const Eigen::Isometry3d& camera_to_base,
+                  const std::string& frame_id, mdf::v1::PointCloud* out) {
+  PackCloud(camera_points, out);
+  out->set_frame_id(frame_id);
+  mdf::v1::RigidTransform* t = out->mutable_camera_to_base();
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) t->add_rotation(camera_to_base.linear()(i, j));
+  }
+  for (int i = 0; i < 3; ++i) {
+    t->add_translation(camera_to_base.translation()[i]);
+  }
+}
+
 mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
                        int64_t timestamp_ns, uint64_t frame_seq,
-                       const CloudCorruption& corruption,
-                       std::mt19937_64& rng) {
+                       const CloudCorruption& corruption, std::mt19937_64& rng,
+                       bool raw_cloud) {
   mdf::v1::Frame frame;
   frame.set_timestamp_ns(timestamp_ns);
   frame.set_frame_seq(frame_seq);
-  if (obs.pcd_partial_valid) {
-    const bool corrupt = corruption.translate_m > 0.0 ||
-                         corruption.jitter_m > 0.0 || corruption.dropout > 0.0;
+  if (raw_cloud) {
+    if (obs.raw_camera_cloud.rows() > 0) {
+      PackRawCloud(obs.raw_camera_cloud, obs.camera_to_base, kSimCameraFrame,
+                   frame.mutable_pcd_partial());
+    }
+  } else if (obs.pcd_partial_valid) {
+    const bool corrupt = Corrupts(corruption);
     PackCloud(
         corrupt ? Corrupt(obs.pcd_partial, corruption, rng) : obs.pcd_partial,
         frame.mutable_pcd_partial());
@@ -115,6 +147,11 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   if (options_.execute_actions < 1) {
     return absl::InvalidArgumentError("execute_actions must be >= 1");
   }
+  if (options_.raw_clouds && Corrupts(options_.corruption)) {
+    return absl::InvalidArgumentError(
+        "cloud corruption applies to locally preprocessed clouds; it cannot "
+        "be combined with raw_clouds");
+  }
   MDF_ASSIGN_OR_RETURN(std::unique_ptr<Cell> cell, Cell::Create(cell_config_));
   MDF_RETURN_IF_ERROR(cell->Reset(seed));
   MDF_ASSIGN_OR_RETURN(std::unique_ptr<client::ControlStream> stream,
@@ -137,7 +174,7 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
     const mdf::v1::Frame frame =
         ToFrame(obs, have_action ? &last_action : nullptr,
                 static_cast<int64_t>(cell->step_count()) * period_ns,
-                decision_seq, options_.corruption, rng);
+                decision_seq, options_.corruption, rng, options_.raw_clouds);
     const auto sent = Clock::now();
     if (!stream->Send(frame)) break;
 
@@ -175,16 +212,17 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
       }
       Vector6d action;
       for (int k = 0; k < 6; ++k) action[k] = values[k];
+      Digest(result.action_digest, values.data(), 6 * sizeof(float));
       MDF_RETURN_IF_ERROR(cell->Step(action));
       last_action = cell->last_action();  // as executed (clipped)
       have_action = true;
       if (i + 1 < n && !cell->done()) {
         // Intermediate frame: keeps the server's history window complete.
         MDF_ASSIGN_OR_RETURN(const Observation mid, cell->Observe());
-        if (!stream->Send(
-                ToFrame(mid, &last_action,
-                        static_cast<int64_t>(cell->step_count()) * period_ns,
-                        ++frame_seq, options_.corruption, rng))) {
+        if (!stream->Send(ToFrame(
+                mid, &last_action,
+                static_cast<int64_t>(cell->step_count()) * period_ns,
+                ++frame_seq, options_.corruption, rng, options_.raw_clouds))) {
           break;
         }
       }
@@ -236,18 +274,20 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
                           const Summary& summary) {
   nlohmann::json episodes = nlohmann::json::array();
   for (const EpisodeResult& r : results) {
-    episodes.push_back({{"seed", r.seed},
-                        {"success", r.success},
-                        {"steps", r.steps},
-                        {"sim_seconds", r.sim_seconds},
-                        {"wall_seconds", r.wall_seconds},
-                        {"chunks", r.chunks_received},
-                        {"frames_skipped", r.frames_skipped},
-                        {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
-                        {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
-                        {"chunk_latency_s", r.chunk_latency_s},
-                        {"model", r.model_name},
-                        {"model_version", r.model_version}});
+    episodes.push_back(
+        {{"seed", r.seed},
+         {"success", r.success},
+         {"steps", r.steps},
+         {"sim_seconds", r.sim_seconds},
+         {"wall_seconds", r.wall_seconds},
+         {"chunks", r.chunks_received},
+         {"frames_skipped", r.frames_skipped},
+         {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
+         {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
+         {"chunk_latency_s", r.chunk_latency_s},
+         {"model", r.model_name},
+         {"model_version", r.model_version},
+         {"action_digest", absl::StrFormat("%016x", r.action_digest)}});
   }
   const auto& so = options.session;
   std::vector<std::string> absent(so.absent_modalities().begin(),
@@ -259,6 +299,10 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
             {"steps", so.sampling().steps()},
             {"absent_modalities", absent},
             {"execute_actions", options.execute_actions},
+            {"raw_clouds", options.raw_clouds},
+            {"sampling_seed", so.sampling().has_seed()
+                                  ? nlohmann::json(so.sampling().seed())
+                                  : nlohmann::json(nullptr)},
             {"pcd_translate_m", options.corruption.translate_m},
             {"pcd_jitter_m", options.corruption.jitter_m},
             {"pcd_dropout", options.corruption.dropout}}},

@@ -45,8 +45,14 @@ struct CloudCorruption {
 struct ClosedLoopOptions {
   mdf::v1::SessionOptions session;  // history, horizon, mode, sampling, absent
   int execute_actions = 4;          // actions executed per chunk, >= 1
+  // Corrupts the locally preprocessed cloud; not with raw_clouds.
   CloudCorruption corruption;
   int max_wait_chunks = 64;  // chunks read while waiting for the decision one
+  // Thin-client mode (issue 9): send the camera's raw cloud (every ray hit,
+  // camera frame, with camera_to_base) and let the server preprocess it,
+  // instead of the locally preprocessed 512-point pcd_partial. Both give the
+  // model bit-identical clouds (same pointcloud::PreprocessCameraCloud call).
+  bool raw_clouds = false;
 };
 
 struct EpisodeResult {
@@ -60,6 +66,9 @@ struct EpisodeResult {
   uint64_t frames_skipped = 0;  // server-side, from the chunks
   int64_t model_version = 0;
   std::string model_name;
+  // FNV-1a over the float bits of every executed action, in order: equal
+  // digests = the same actions (e.g. raw vs locally preprocessed clouds).
+  uint64_t action_digest = 0xcbf29ce484222325ull;
 };
 
 struct Summary {
@@ -71,13 +80,26 @@ struct Summary {
   double latency_p50_s = 0.0, latency_p99_s = 0.0, latency_max_s = 0.0;
 };
 
+// Frame id the simulated camera's raw clouds carry.
+inline constexpr char kSimCameraFrame[] = "sim_camera_optical";
+
 // Converts a cell observation into the wire frame. `last_action` is the
 // action executed in the control period that ended at this observation
 // (null for the first frame of an episode: the cell is then not observed).
 // pcd_full (privileged) is never sent. Applies `corruption` with `rng`.
+// With `raw_cloud`, pcd_partial is the raw camera cloud
+// (obs.raw_camera_cloud, frame kSimCameraFrame, obs.camera_to_base) —
+// omitted only when the camera had no return at all — and `corruption` is
+// not applied.
 mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
                        int64_t timestamp_ns, uint64_t frame_seq,
-                       const CloudCorruption& corruption, std::mt19937_64& rng);
+                       const CloudCorruption& corruption, std::mt19937_64& rng,
+                       bool raw_cloud = false);
+
+// Packs a camera-frame cloud and its pose as a raw wire PointCloud.
+void PackRawCloud(const pointcloud::PointMatrix& camera_points,
+                  const Eigen::Isometry3d& camera_to_base,
+                  const std::string& frame_id, mdf::v1::PointCloud* out);
 
 class ClosedLoopRunner {
  public:

@@ -2,7 +2,7 @@
 // over StreamControl and reports success and chunk latency.
 //
 //   mdf_sim_client --server=127.0.0.1:50051 --episodes=10 --seed=1000
-//                  --report=report.json
+//                  --report=report.json [--raw_clouds] [--sampling_seed=7]
 #include <cstdio>
 #include <fstream>
 #include <string>
@@ -38,6 +38,15 @@ ABSL_FLAG(double, pcd_translate_m, 0.0,
           "[-x, x] m per axis");
 ABSL_FLAG(double, pcd_jitter_m, 0.0, "per-point Gaussian noise std (m)");
 ABSL_FLAG(double, pcd_dropout, 0.0, "fraction of points dropped (0..1)");
+ABSL_FLAG(bool, raw_clouds, false,
+          "thin-client mode: send the camera's raw cloud (all ray hits, "
+          "camera frame, with camera_to_base) and let the server preprocess "
+          "it, instead of the locally preprocessed 512-point cloud "
+          "(also spelled --raw-clouds)");
+ABSL_FLAG(int64_t, sampling_seed, -1,
+          "DDIM seed of every session (>= 0) so runs are reproducible, e.g. "
+          "to compare --raw_clouds with local preprocessing; -1 = "
+          "server-chosen");
 ABSL_FLAG(double, timeout_s, 10.0, "per-call deadline (s)");
 ABSL_FLAG(std::string, report, "", "write a JSON report here");
 ABSL_FLAG(std::string, log_level, "info", "spdlog level");
@@ -47,7 +56,14 @@ int main(int argc, char** argv) {
       "Runs simulated KUKA iiwa peg-insertion episodes against an MDF server "
       "over StreamControl; prints per-episode results, success rate with a "
       "95% CI and chunk latency.");
-  absl::ParseCommandLine(argc, argv);
+  // Accept the "--raw-clouds" spelling (absl flags use _).
+  std::vector<std::string> args(argv, argv + argc);
+  for (std::string& a : args) {
+    if (a == "--raw-clouds" || a.rfind("--raw-clouds=", 0) == 0) a[5] = '_';
+  }
+  std::vector<char*> cargs;
+  for (std::string& a : args) cargs.push_back(a.data());
+  absl::ParseCommandLine(static_cast<int>(cargs.size()), cargs.data());
   if (absl::Status s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level));
       !s.ok()) {
     std::fprintf(stderr, "%s\n", std::string(s.message()).c_str());
@@ -85,7 +101,11 @@ int main(int argc, char** argv) {
        absl::StrSplit(absl::GetFlag(FLAGS_absent), ',', absl::SkipEmpty())) {
     session.add_absent_modalities(std::string(m));
   }
+  if (const int64_t seed = absl::GetFlag(FLAGS_sampling_seed); seed >= 0) {
+    session.mutable_sampling()->set_seed(static_cast<uint64_t>(seed));
+  }
   session.set_robot_id("mdf_sim_client");
+  options.raw_clouds = absl::GetFlag(FLAGS_raw_clouds);
   options.corruption.translate_m = absl::GetFlag(FLAGS_pcd_translate_m);
   options.corruption.jitter_m = absl::GetFlag(FLAGS_pcd_jitter_m);
   options.corruption.dropout = absl::GetFlag(FLAGS_pcd_dropout);
@@ -103,11 +123,12 @@ int main(int argc, char** argv) {
     const auto s = mdf::sim::Summarize({*r});
     std::printf(
         "episode %3d seed %llu: %-7s  %5.1f s sim  %3d chunks  latency p50 "
-        "%.1f ms p99 %.1f ms  (%s v%lld)\n",
+        "%.1f ms p99 %.1f ms  (%s v%lld)  actions %016llx\n",
         i, static_cast<unsigned long long>(r->seed),
         r->success ? "SUCCESS" : "fail", r->sim_seconds, r->chunks_received,
         1e3 * s.latency_p50_s, 1e3 * s.latency_p99_s, r->model_name.c_str(),
-        static_cast<long long>(r->model_version));
+        static_cast<long long>(r->model_version),
+        static_cast<unsigned long long>(r->action_digest));
     std::fflush(stdout);
     results.push_back(*std::move(r));
   }

@@ -18,4 +18,8 @@ if(TARGET mdf_sim_runner AND TARGET mdf_grpc_service)
     DEPS mdf_sim_runner mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_model
          mdf::mdf_common_testing
     LABELS integration TIMEOUT 300)
+  # Sim path vs server path of raw camera clouds (no gRPC needed).
+  mdf_add_test(sim_raw_cloud_parity_test SOURCES raw_cloud_parity_test.cc
+    DEPS mdf_sim_runner mdf::mdf_serving mdf::mdf_model mdf::mdf_common_testing
+    LABELS unit TIMEOUT 300)
 endif()

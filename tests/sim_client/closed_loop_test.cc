@@ -103,6 +103,34 @@ TEST(ToFrameTest, TranslationCorruptionShiftsWholeCloudWithinBound) {
   }
 }
 
+TEST(ToFrameTest, RawCloudModeSendsTheCameraCloudAndItsPose) {
+  Observation obs = MakeObservation();
+  obs.raw_camera_cloud = obs.pcd_partial.topRows(100);
+  obs.camera_to_base.linear() =
+      Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized()).matrix();
+  obs.camera_to_base.translation() << 0.85, -0.3, 0.32;
+  std::mt19937_64 rng(1);
+  const mdf::v1::Frame frame = ToFrame(obs, nullptr, 0, 1, {}, rng, true);
+  const mdf::v1::PointCloud& c = frame.pcd_partial();
+  EXPECT_EQ(c.num_points(), 100u);
+  EXPECT_EQ(c.frame_id(), kSimCameraFrame);
+  ASSERT_EQ(c.xyz().size(), 100u * 12u);
+  EXPECT_EQ(std::memcmp(c.xyz().data(), obs.raw_camera_cloud.data(), 1200), 0);
+  ASSERT_EQ(c.camera_to_base().rotation_size(), 9);
+  ASSERT_EQ(c.camera_to_base().translation_size(), 3);
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) {
+      EXPECT_EQ(c.camera_to_base().rotation(3 * i + j),
+                obs.camera_to_base.linear()(i, j));  // Row-major, exact.
+    }
+    EXPECT_EQ(c.camera_to_base().translation(i),
+              obs.camera_to_base.translation()[i]);
+  }
+  // No camera return at all: no cloud.
+  obs.raw_camera_cloud.resize(0, 3);
+  EXPECT_FALSE(ToFrame(obs, nullptr, 0, 1, {}, rng, true).has_pcd_partial());
+}
+
 TEST(SummarizeTest, WilsonIntervalAndLatencyPercentiles) {
   std::vector<EpisodeResult> results(10);
   for (int i = 0; i < 10; ++i) {
@@ -161,6 +189,57 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
       ReportJson(options, {*result}, Summarize({*result}));
   EXPECT_EQ(report["summary"]["episodes"], 1);
   EXPECT_EQ(report["options"]["horizon"], 3);
+}
+
+// Thin client (issue 9): the same episode, seed and sampling seed with raw
+// camera clouds preprocessed by the server and with clouds preprocessed in
+// the cell execute exactly the same actions.
+TEST(ClosedLoopTest, RawCloudsExecuteTheSameActionsAsLocalPreprocessing) {
+  ModelConfig config = CellModelConfig();
+  config.modalities[0].preprocessing = CellConfig().pcd;
+  serving::testing::TempDir repo;
+  serving::testing::WriteTestModel(repo.path(), "cell_tiny", 1, 5, config);
+  serving::testing::TestServer server(
+      serving::testing::LoopbackOptions(repo.path()));
+  client::ClientOptions client_options;
+  client_options.target =
+      absl::StrCat("127.0.0.1:", server.server->grpc_port());
+  absl::StatusOr<std::unique_ptr<client::MdfClient>> client =
+      client::MdfClient::Connect(client_options);
+  ASSERT_TRUE(client.ok()) << client.status();
+
+  auto run = [&](bool raw, uint64_t sampling_seed) {
+    ClosedLoopOptions options;
+    options.session.set_history(2);
+    options.session.set_horizon(3);
+    options.session.mutable_sampling()->set_steps(4);
+    options.session.mutable_sampling()->set_seed(sampling_seed);
+    options.execute_actions = 2;
+    options.raw_clouds = raw;
+    CellConfig cell;
+    cell.episode_seconds = 1.0;
+    ClosedLoopRunner runner(client->get(), options, cell);
+    absl::StatusOr<EpisodeResult> result = runner.RunEpisode(1003);
+    EXPECT_TRUE(result.ok()) << result.status();
+    return result.ok() ? *result : EpisodeResult();
+  };
+  const EpisodeResult local = run(false, 7);
+  const EpisodeResult raw = run(true, 7);
+  EXPECT_EQ(local.steps, 10);
+  EXPECT_EQ(raw.steps, local.steps);
+  EXPECT_EQ(raw.success, local.success);
+  EXPECT_EQ(raw.action_digest, local.action_digest);
+  // The digest does see the actions: another sampling seed changes it.
+  EXPECT_NE(run(false, 8).action_digest, local.action_digest);
+}
+
+TEST(ClosedLoopTest, RawCloudsCannotBeCorrupted) {
+  ClosedLoopOptions options;
+  options.raw_clouds = true;
+  options.corruption.translate_m = 0.01;
+  ClosedLoopRunner runner(nullptr, options);
+  EXPECT_EQ(runner.RunEpisode(1).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 }  // namespace
