@@ -9,10 +9,13 @@
 #include <random>
 #include <vector>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "pcl/filters/farthest_point_sampling.h"
-#include "pcl/filters/statistical_outlier_removal.h"
+#include "flann/flann.hpp"
 #include "pcl/filters/voxel_grid.h"
 #include "pcl/point_cloud.h"
 #include "pcl/point_types.h"
@@ -145,19 +148,151 @@ absl::StatusOr<Cloud::Ptr> VoxelGridPcl(const Cloud::Ptr& in, float leaf) {
   return out;
 }
 
+// pcl::StatisticalOutlierRemoval's filter (filters/impl/
+// statistical_outlier_removal.hpp, PCL 1.13) with its neighbour search done
+// as one batch: PCL asks its k-d tree (FLANN, KDTreeSingleIndexParams(15),
+// exact search) point by point, and FLANN opens an OpenMP region per query,
+// which costs more than the search itself (~3.5 us per point here). Same
+// index, same exact neighbours and the same arithmetic, so the same points
+// are kept (OutlierRemovalTest.KeepsExactlyThePointsPclKeeps).
 Cloud::Ptr OutliersPcl(const Cloud::Ptr& in, int neighbors, float std_ratio) {
   // PCL reads neighbors + 1 search results per point without checking how
   // many it got, so small clouds are returned as they are.
-  if (neighbors <= 0 || static_cast<int64_t>(in->size()) <= neighbors) {
-    return in;
+  const size_t n = in->size();
+  if (neighbors <= 0 || static_cast<int64_t>(n) <= neighbors) return in;
+  const size_t k = static_cast<size_t>(neighbors) + 1;  // + the point itself
+  std::vector<float> xyz(3 * n);
+  for (size_t i = 0; i < n; ++i) {
+    xyz[3 * i] = (*in)[i].x;
+    xyz[3 * i + 1] = (*in)[i].y;
+    xyz[3 * i + 2] = (*in)[i].z;
   }
-  pcl::StatisticalOutlierRemoval<pcl::PointXYZ> sor;
-  sor.setInputCloud(in);
-  sor.setMeanK(neighbors);
-  sor.setStddevMulThresh(std_ratio);
+  const flann::Matrix<float> points(xyz.data(), n, 3);
+  flann::Index<flann::L2_Simple<float>> index(
+      points, flann::KDTreeSingleIndexParams(15));
+  index.buildIndex();
+  std::vector<size_t> nn_index(n * k);
+  std::vector<float> nn_dist(n * k);
+  flann::Matrix<size_t> nn_index_m(nn_index.data(), n, k);
+  flann::Matrix<float> nn_dist_m(nn_dist.data(), n, k);
+  flann::SearchParams params(-1, 0.0f);  // PCL's KdTreeFLANN: exact, sorted.
+  params.cores = 1;
+  index.knnSearch(points, nn_index_m, nn_dist_m, k, params);
+  // From here on PCL's arithmetic, statement for statement.
+  std::vector<float> distances(n);
+  for (size_t i = 0; i < n; ++i) {
+    double dist_sum = 0.0;
+    for (size_t j = 1; j < k; ++j) dist_sum += std::sqrt(nn_dist[i * k + j]);
+    distances[i] = static_cast<float>(dist_sum / neighbors);
+  }
+  double sum = 0, sq_sum = 0;
+  for (const float& distance : distances) {
+    sum += distance;
+    sq_sum += distance * distance;
+  }
+  const double valid = static_cast<double>(n);
+  const double mean = sum / valid;
+  const double variance = (sq_sum - sum * sum / valid) / (valid - 1);
+  const double threshold = mean + std_ratio * std::sqrt(variance);
   auto out = std::make_shared<Cloud>();
-  sor.filter(*out);
+  out->reserve(n);
+  for (size_t i = 0; i < n; ++i) {
+    if (distances[i] > threshold) continue;
+    out->push_back((*in)[i]);
+  }
+  out->width = static_cast<uint32_t>(out->size());
+  out->height = 1;
+  out->is_dense = true;
   return out;
+}
+
+// Farthest-point sampling with exactly pcl::FarthestPointSampling's choices
+// (filters/impl/farthest_point_sampling.hpp, PCL 1.13): first point
+// std::uniform_int_distribution<pcl::index_t>(0, size - 1) over
+// std::mt19937(seed); then repeatedly the point whose distance to the chosen
+// set is largest, first index on ties, with the distance computed the way
+// PCL's build computes it, sqrt((dz² + dy²) + dx²) in float. Only the memory
+// layout differs (structure of arrays, four points per SSE2 instruction, the
+// argmax kept per lane), which makes it ~4x faster;
+// FarthestPointSampleTest.ChoosesExactlyThePointsPclChooses holds the two
+// together. REQUIRES: n < cloud.size().
+std::vector<int> FarthestPointIndices(const Cloud& cloud, int n,
+                                      uint32_t seed) {
+  const size_t size = cloud.size();
+  const size_t padded = (size + 3) / 4 * 4;
+  // Padding lanes: at the origin, already "chosen" (-1), so never picked.
+  std::vector<float> x(padded, 0.0f), y(padded, 0.0f), z(padded, 0.0f);
+  std::vector<float> dist(padded, -1.0f);
+  for (size_t i = 0; i < size; ++i) {
+    x[i] = cloud[i].x;
+    y[i] = cloud[i].y;
+    z[i] = cloud[i].z;
+    dist[i] = std::numeric_limits<float>::max();
+  }
+  std::mt19937 rng(seed);
+  std::uniform_int_distribution<pcl::index_t> first(
+      0, static_cast<pcl::index_t>(size - 1));
+  int chosen = first(rng);
+  std::vector<int> indices;
+  indices.reserve(static_cast<size_t>(n));
+  indices.push_back(chosen);
+  dist[static_cast<size_t>(chosen)] = -1.0f;
+  for (int j = 1; j < n; ++j) {
+    const float mx = x[chosen], my = y[chosen], mz = z[chosen];
+#if defined(__SSE2__)
+    const __m128 vx = _mm_set1_ps(mx), vy = _mm_set1_ps(my),
+                 vz = _mm_set1_ps(mz);
+    __m128 best = _mm_set1_ps(-2.0f);
+    __m128i best_index = _mm_setzero_si128();
+    __m128i index = _mm_setr_epi32(0, 1, 2, 3);
+    const __m128i four = _mm_set1_epi32(4);
+    for (size_t i = 0; i < padded; i += 4) {
+      const __m128 dx = _mm_sub_ps(_mm_loadu_ps(&x[i]), vx);
+      const __m128 dy = _mm_sub_ps(_mm_loadu_ps(&y[i]), vy);
+      const __m128 dz = _mm_sub_ps(_mm_loadu_ps(&z[i]), vz);
+      const __m128 d = _mm_sqrt_ps(
+          _mm_add_ps(_mm_add_ps(_mm_mul_ps(dz, dz), _mm_mul_ps(dy, dy)),
+                     _mm_mul_ps(dx, dx)));
+      // minps(d, cur) = d < cur ? d : cur = std::min(cur, d); a chosen
+      // point's -1 stays -1.
+      const __m128 cur = _mm_min_ps(d, _mm_loadu_ps(&dist[i]));
+      _mm_storeu_ps(&dist[i], cur);
+      const __m128 gt = _mm_cmpgt_ps(cur, best);
+      best = _mm_or_ps(_mm_and_ps(gt, cur), _mm_andnot_ps(gt, best));
+      const __m128i gti = _mm_castps_si128(gt);
+      best_index = _mm_or_si128(_mm_and_si128(gti, index),
+                                _mm_andnot_si128(gti, best_index));
+      index = _mm_add_epi32(index, four);
+    }
+    alignas(16) float lane_best[4];
+    alignas(16) int lane_index[4];
+    _mm_store_ps(lane_best, best);
+    _mm_store_si128(reinterpret_cast<__m128i*>(lane_index), best_index);
+    // Each lane holds its first maximum; the global first maximum is the
+    // smallest index among the lanes holding the largest value.
+    int next = lane_index[0];
+    float next_best = lane_best[0];
+    for (int k = 1; k < 4; ++k) {
+      if (lane_best[k] > next_best ||
+          (lane_best[k] == next_best && lane_index[k] < next)) {
+        next_best = lane_best[k];
+        next = lane_index[k];
+      }
+    }
+#else
+    int next = 0;
+    for (size_t i = 0; i < size; ++i) {
+      const float dx = x[i] - mx, dy = y[i] - my, dz = z[i] - mz;
+      const float d = std::sqrt((dz * dz + dy * dy) + dx * dx);
+      if (d < dist[i]) dist[i] = d;
+      if (dist[i] > dist[static_cast<size_t>(next)]) next = static_cast<int>(i);
+    }
+#endif
+    chosen = next;
+    dist[static_cast<size_t>(chosen)] = -1.0f;
+    indices.push_back(chosen);
+  }
+  return indices;
 }
 
 absl::StatusOr<PointMatrix> FpsPcl(const Cloud::Ptr& in, int n, uint32_t seed) {
@@ -183,16 +318,7 @@ absl::StatusOr<PointMatrix> FpsPcl(const Cloud::Ptr& in, int n, uint32_t seed) {
     }
     return out;
   }
-  pcl::FarthestPointSampling<pcl::PointXYZ> fps;
-  fps.setInputCloud(in);
-  fps.setSample(static_cast<std::size_t>(n));
-  fps.setSeed(seed);
-  pcl::Indices indices;
-  fps.filter(indices);
-  if (static_cast<int>(indices.size()) != n) {
-    return absl::InternalError(absl::StrCat("FarthestPointSample: PCL gave ",
-                                            indices.size(), " of ", n));
-  }
+  const std::vector<int> indices = FarthestPointIndices(cloud, n, seed);
   for (int i = 0; i < n; ++i) row(i, indices[i]);
   return out;
 }

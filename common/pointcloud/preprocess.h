@@ -12,7 +12,9 @@
 // All functions are pure: thread-safe, deterministic for a given input and
 // parameters (bit-identical across runs and across binaries of the same
 // build, e.g. mdf_sim and mdf_server). Target mdf_pointcloud (PCL common,
-// filters, kdtree, search; no VTK).
+// filters, kdtree, search and FLANN's headers; no VTK). The voxel grid is
+// pcl::VoxelGrid; outlier removal and farthest-point sampling re-implement
+// PCL's filters for speed and are tested to give PCL's results exactly.
 #ifndef MDF_COMMON_POINTCLOUD_PREPROCESS_H_
 #define MDF_COMMON_POINTCLOUD_PREPROCESS_H_
 
@@ -68,15 +70,20 @@ PointMatrix CropBox(const PointMatrix& points, const Eigen::Vector3f& min,
 absl::StatusOr<PointMatrix> VoxelDownsample(const PointMatrix& points,
                                             float leaf);
 
-// pcl::StatisticalOutlierRemoval with `neighbors` nearest neighbours and a
-// threshold of mean + std_ratio·stddev of the mean neighbour distance.
-// neighbors <= 0, or a cloud of at most `neighbors` points, returns the
-// input. Keeps input order. REQUIRES: finite points.
+// pcl::StatisticalOutlierRemoval's filter: drops the points whose mean
+// distance to their `neighbors` nearest neighbours exceeds mean +
+// std_ratio·stddev of that distance over the cloud. Keeps exactly the points
+// PCL keeps (same FLANN k-d tree and arithmetic), but searches all
+// neighbours in one batch instead of one FLANN call (and OpenMP region) per
+// point, ~4x faster. neighbors <= 0, or a cloud of at most `neighbors`
+// points, returns the input. Keeps input order. REQUIRES: finite points.
 PointMatrix RemoveStatisticalOutliers(const PointMatrix& points, int neighbors,
                                       float std_ratio);
 
-// Exactly `n` points. More than n in: pcl::FarthestPointSampling with `seed`.
-// Fewer than n in: every input point once, then points repeated in a
+// Exactly `n` points. More than n in: farthest-point sampling choosing
+// exactly the points pcl::FarthestPointSampling chooses with `seed` (same
+// first point, distances and tie-breaking; SSE2, ~2-4x faster than PCL's
+// loop). Fewer than n in: every input point once, then points repeated in a
 // seed-shuffled order until n (so duplicates carry no new information, like
 // PointNet's usual padding). FAILED_PRECONDITION for an empty cloud,
 // INVALID_ARGUMENT for n < 1.

@@ -9,6 +9,10 @@
 #include "common/status_matchers.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "pcl/filters/farthest_point_sampling.h"
+#include "pcl/filters/statistical_outlier_removal.h"
+#include "pcl/point_cloud.h"
+#include "pcl/point_types.h"
 
 namespace mdf::pointcloud {
 namespace {
@@ -81,6 +85,51 @@ TEST(FarthestPointSampleTest, ReturnsExactlyNFromLargerAndSmallerClouds) {
     auto out = FarthestPointSample(RandomCloud(rows, 3, 0, 1), 512, 7);
     ASSERT_THAT(out, IsOk());
     EXPECT_EQ(out->rows(), 512) << rows << " points in";
+  }
+}
+
+// Our SSE2 sampler must choose exactly what pcl::FarthestPointSampling
+// chooses (the training data were made with PCL's), ties included.
+TEST(FarthestPointSampleTest, ChoosesExactlyThePointsPclChooses) {
+  std::vector<PointMatrix> clouds = {RandomCloud(513, 21, 0, 1),
+                                     RandomCloud(4001, 22, -0.3f, 0.7f),
+                                     RandomCloud(1999, 23, 0, 0.01f)};
+  // An integer grid: many exactly equal distances, so tie-breaking counts.
+  PointMatrix grid(20 * 20 * 5, 3);
+  for (int i = 0; i < grid.rows(); ++i) {
+    grid.row(i) << static_cast<float>(i % 20), static_cast<float>(i / 20 % 20),
+        static_cast<float>(i / 400);
+  }
+  clouds.push_back(grid);
+  // Duplicated points.
+  PointMatrix dup(1200, 3);
+  dup << clouds[0].topRows(600), clouds[0].topRows(600);
+  clouds.push_back(dup);
+  for (size_t c = 0; c < clouds.size(); ++c) {
+    const PointMatrix& cloud = clouds[c];
+    auto pcl_cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
+    for (Eigen::Index i = 0; i < cloud.rows(); ++i) {
+      pcl_cloud->push_back(
+          pcl::PointXYZ(cloud(i, 0), cloud(i, 1), cloud(i, 2)));
+    }
+    for (uint32_t seed : {0u, 7u, 123456u}) {
+      for (int n : {1, 100, 512}) {
+        pcl::FarthestPointSampling<pcl::PointXYZ> fps;
+        fps.setInputCloud(pcl_cloud);
+        fps.setSample(static_cast<size_t>(n));
+        fps.setSeed(seed);
+        pcl::Indices indices;
+        fps.filter(indices);
+        auto ours = FarthestPointSample(cloud, n, seed);
+        ASSERT_THAT(ours, IsOk());
+        ASSERT_EQ(static_cast<int>(indices.size()), n);
+        for (int i = 0; i < n; ++i) {
+          ASSERT_TRUE(ours->row(i) == cloud.row(indices[i]))
+              << "cloud " << c << " seed " << seed << " n " << n << ": sample "
+              << i << " differs";
+        }
+      }
+    }
   }
 }
 
@@ -355,6 +404,50 @@ TEST(OutlierRemovalTest, DropsIsolatedPointsAndKeepsTheSurface) {
   // Not more points than neighbours: returned as is (PCL would read past its
   // search results).
   EXPECT_EQ(RemoveStatisticalOutliers(cloud.topRows(5), 8, 1.0f).rows(), 5);
+}
+
+// Our batched outlier removal must keep exactly what
+// pcl::StatisticalOutlierRemoval keeps.
+TEST(OutlierRemovalTest, KeepsExactlyThePointsPclKeeps) {
+  const SyntheticScene scene = MakeSyntheticScene(30000, 31);
+  const PreprocessParams p = SyntheticSceneParams();
+  auto voxels = VoxelDownsample(
+      CropBox(TransformPoints(scene.camera_points, scene.camera_to_base),
+              Eigen::Vector3f(p.crop_min.data()),
+              Eigen::Vector3f(p.crop_max.data())),
+      p.voxel_size);
+  ASSERT_THAT(voxels, IsOk());
+  PointMatrix noisy = *voxels;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(0.4f, 0.7f);
+  for (int i = 0; i < 30; ++i)
+    noisy.row(i * 7) << u(rng), u(rng) - 0.55f, u(rng) - 0.3f;
+  for (const PointMatrix& cloud :
+       {*voxels, noisy, RandomCloud(3000, 32, 0, 1)}) {
+    auto pcl_cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
+    for (Eigen::Index i = 0; i < cloud.rows(); ++i) {
+      pcl_cloud->push_back(
+          pcl::PointXYZ(cloud(i, 0), cloud(i, 1), cloud(i, 2)));
+    }
+    for (int k : {4, 8, 16}) {
+      for (float ratio : {0.5f, 1.0f, 2.0f}) {
+        pcl::StatisticalOutlierRemoval<pcl::PointXYZ> sor;
+        sor.setInputCloud(pcl_cloud);
+        sor.setMeanK(k);
+        sor.setStddevMulThresh(ratio);
+        pcl::PointCloud<pcl::PointXYZ> expected;
+        sor.filter(expected);
+        const PointMatrix ours = RemoveStatisticalOutliers(cloud, k, ratio);
+        ASSERT_EQ(ours.rows(), static_cast<Eigen::Index>(expected.size()))
+            << "k " << k << " ratio " << ratio;
+        for (Eigen::Index i = 0; i < ours.rows(); ++i) {
+          ASSERT_EQ(ours(i, 0), expected[i].x);
+          ASSERT_EQ(ours(i, 1), expected[i].y);
+          ASSERT_EQ(ours(i, 2), expected[i].z);
+        }
+      }
+    }
+  }
 }
 
 TEST_F(CameraPipelineTest, OutlierRemovalRunsAfterTheVoxelGridWhenEnabled) {
