@@ -20,3 +20,11 @@ if(TARGET mdf_model)
     target_compile_definitions(mdf_engine_bench PRIVATE MDF_HAVE_TORCH=0)
   endif()
 endif()
+
+if(TARGET mdf_model AND TARGET mdf_pointcloud AND TARGET mdf_client)
+  # Raw camera-cloud preprocessing (issue 9) beside the engine's encode and
+  # policy sample of the same control period.
+  mdf_add_executable(mdf_pointcloud_bench
+    SOURCES pointcloud_bench.cc
+    DEPS mdf_model mdf_pointcloud mdf_client benchmark::benchmark)
+endif()

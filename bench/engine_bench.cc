@@ -15,6 +15,7 @@
 #include <random>
 #include <vector>
 
+#include "bench/reference.h"
 #include "model/anomaly_job.h"
 #include "model/model.h"
 #include "model/random_init.h"
@@ -32,17 +33,8 @@
 namespace mdf {
 namespace {
 
-const Model& ReferenceModel() {
-  static const std::shared_ptr<const Model> model = [] {
-    ModelFile f;
-    f.config = ReferenceConfig();
-    f.tensors = RandomWeights(f.config, 1);
-    auto m = Model::FromFile(std::move(f));
-    if (!m.ok()) std::abort();
-    return *m;
-  }();
-  return *model;
-}
+using bench::PolicySpec;
+using bench::ReferenceModel;
 
 struct Batch {
   std::vector<std::vector<float>> features, eps;
@@ -96,33 +88,6 @@ BENCHMARK(BM_Forward)
     ->Arg(8)
     ->Arg(32)
     ->Unit(benchmark::kMillisecond);
-
-// Policy: T = 10, h = 2 history timesteps. History obs + actions condition
-// (the t = 0 action does not exist: discard), history pcd_full target
-// (state estimation), future actions target, future obs and reward discard.
-SampleSpec PolicySpec(const ModelConfig& c, int steps) {
-  const int T = 10, h = 2, M = c.num_modalities();
-  SampleSpec s;
-  s.num_timesteps = T;
-  s.steps = steps;
-  s.seed = 3;
-  s.values.assign(size_t(T) * c.feature_dim(), 0.1f);
-  const int action = *c.ModalityIndex("action");
-  const int full = *c.ModalityIndex("pcd_full");
-  for (int t = 0; t < T; ++t) {
-    for (int m = 0; m < M; ++m) {
-      CellRole r = CellRole::kDiscard;
-      if (m == action) {
-        r = t == 0 ? CellRole::kDiscard
-                   : (t < h ? CellRole::kCondition : CellRole::kTarget);
-      } else if (t < h) {
-        r = m == full ? CellRole::kTarget : CellRole::kCondition;
-      }
-      s.roles.push_back(r);
-    }
-  }
-  return s;
-}
 
 void BM_PolicySample(benchmark::State& state) {
   const Model& model = ReferenceModel();

@@ -4,8 +4,9 @@
 # is missing.
 #
 # Usage: scripts/install-deps.sh [GROUP...]
-#   Groups: build (toolchain + server/client/model libraries + tests),
-#           sim (Bullet, PCL, HDF5, PNG), train (libtorch + OpenBLAS),
+#   Groups: build (toolchain + server/client/model libraries + tests; PCL,
+#                  because the server preprocesses raw camera clouds),
+#           sim (Bullet, HDF5, PNG), train (libtorch + OpenBLAS),
 #           tools (promtool, yamllint, h2load, python3-yaml for deploy checks),
 #           container (podman, buildah, debootstrap, runc).
 #   Default: build sim train tools (everything but container).
@@ -16,9 +17,9 @@ group[build]="build-essential cmake ninja-build pkg-config git ccache clang-form
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   libabsl-dev libeigen3-dev nlohmann-json3-dev libspdlog-dev prometheus-cpp-dev
   libssl-dev openssl libgtest-dev libgmock-dev libbenchmark-dev curl
-  ca-certificates"
-group[sim]="libbullet-dev libbullet-extras-dev liburdfdom-dev libpcl-dev
-  libhdf5-dev libpng-dev"
+  ca-certificates libpcl-dev"
+group[sim]="libbullet-dev libbullet-extras-dev liburdfdom-dev libhdf5-dev
+  libpng-dev"
 # libopenblas0-pthread: without it libtorch silently falls back to reference
 # BLAS, about 10x slower.
 group[train]="libtorch-dev libopenblas0-pthread"

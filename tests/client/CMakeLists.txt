@@ -17,7 +17,8 @@ mdf_add_test(tls_test
 # The real mdfctl / mdf_load binaries against an in-process server.
 mdf_add_test(cli_test
   SOURCES cli_test.cc
-  DEPS mdf::mdf_grpc_service mdf::mdf_common_testing nlohmann_json::nlohmann_json
+  DEPS mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_pointcloud
+       mdf::mdf_common_testing nlohmann_json::nlohmann_json
   LABELS integration
   TIMEOUT 120)
 add_dependencies(cli_test mdfctl mdf_load)

@@ -4,11 +4,14 @@
 
 #include <array>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <string>
 
 #include "absl/strings/str_cat.h"
+#include "client/synthetic.h"
+#include "common/pointcloud/preprocess.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
@@ -127,6 +130,74 @@ TEST_F(CliTest, MdfLoadUnaryAndStreamWriteJsonReports) {
   const nlohmann::json s = nlohmann::json::parse(std::ifstream(stream_json));
   EXPECT_GT(s["chunks"].get<int>(), 0) << s.dump();
   EXPECT_GE(s["late_chunk_rate"].get<double>(), 0.0);
+}
+
+TEST_F(CliTest, MdfLoadWithRawCloudsNeedsAModelThatPreprocesses) {
+  const ToolRun run = RunTool(
+      "mdf_load", "--mode=stream --duration_s=0.5 --raw_cloud_points=5000 " +
+                      target_);  // The tiny model has no preprocessing.
+  EXPECT_EQ(run.exit_code, 2) << run.output;
+  EXPECT_THAT(run.output, HasSubstr("raw_cloud_preprocessing"));
+}
+
+TEST(CliRawCloudTest, MdfLoadSendsRawCameraCloudsTheServerAccepts) {
+  ModelConfig config = serving::testing::ServingTestConfig();
+  pointcloud::PreprocessParams params;
+  params.crop_min = {0.35f, -0.30f, 0.003f};
+  params.crop_max = {0.80f, 0.30f, 0.30f};
+  params.num_points = 16;
+  config.modalities[0].preprocessing = params;
+  serving::testing::TempDir repo;
+  serving::testing::WriteTestModel(repo.path(), "raw", 1, 3, config);
+  serving::testing::TestServer server(
+      serving::testing::LoopbackOptions(repo.path()));
+  const std::string target =
+      absl::StrCat("--target=127.0.0.1:", server.server->grpc_port());
+  for (const std::string mode : {"unary", "stream"}) {
+    const std::string json = repo.path() + "/" + mode + ".json";
+    const ToolRun run = RunTool(
+        "mdf_load",
+        absl::StrCat("--mode=", mode,
+                     " --duration_s=1 --warmup_s=0.2 --steps=3 --horizon=2 "
+                     "--raw_cloud_points=20000 --json_out=",
+                     json, " ", target));
+    ASSERT_EQ(run.exit_code, 0) << run.output;
+    const nlohmann::json r = nlohmann::json::parse(std::ifstream(json));
+    EXPECT_EQ(r["raw_cloud_points"], 20000);
+    EXPECT_EQ(r["codes"].size(), 1u) << r.dump();  // nothing but OK
+    EXPECT_GT(r["codes"]["OK"].get<int>(), 0) << r.dump();
+  }
+}
+
+TEST(SyntheticRawCloudTest, MostPointsLandInTheWorkspaceAndSomeAreNaN) {
+  const pointcloud::PreprocessParams params =
+      *ReferenceConfig().modalities[0].preprocessing;
+  mdf::v1::CloudPreprocessing p;
+  p.mutable_crop_min()->Add(params.crop_min.begin(), params.crop_min.end());
+  p.mutable_crop_max()->Add(params.crop_max.begin(), params.crop_max.end());
+  const mdf::v1::PointCloud cloud = SyntheticRawCloud(p, 50000, 1);
+  ASSERT_EQ(cloud.num_points(), 50000u);
+  ASSERT_EQ(cloud.xyz().size(), 50000u * 12u);
+  pointcloud::PointMatrix points(50000, 3);
+  std::memcpy(points.data(), cloud.xyz().data(), cloud.xyz().size());
+  Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) {
+      t.linear()(i, j) = cloud.camera_to_base().rotation(3 * i + j);
+    }
+    t.translation()[i] = cloud.camera_to_base().translation(i);
+  }
+  pointcloud::PreprocessStats stats;
+  auto out = pointcloud::PreprocessCameraCloud(points, t, params, &stats);
+  ASSERT_TRUE(out.ok()) << out.status();
+  std::printf(
+      "synthetic raw cloud: %lld finite, %lld in the workspace, "
+      "%lld voxels\n",
+      static_cast<long long>(stats.finite),
+      static_cast<long long>(stats.cropped),
+      static_cast<long long>(stats.voxels));
+  EXPECT_NEAR(stats.finite, 47500, 500);
+  EXPECT_NEAR(stats.cropped, 35000, 1000);
 }
 
 }  // namespace
