@@ -10,6 +10,7 @@
 #include "absl/strings/str_format.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
+#include "sim_client/expert.h"
 
 namespace mdf::sim {
 namespace {
@@ -136,6 +137,35 @@ mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
   return frame;
 }
 
+namespace {
+// Leaves out what the server must not get: modalities the session declared
+// absent (the robot has no such sensor) and modalities the served model does
+// not have (e.g. wrench for a model trained without it).
+mdf::v1::Frame ForServer(mdf::v1::Frame frame,
+                         const std::vector<std::string>& left_out) {
+  for (const std::string& m : left_out) {
+    if (m == "wrench") frame.clear_wrench();
+    if (m == "pcd_partial") frame.clear_pcd_partial();
+    if (m == "proprio") frame.clear_proprio();
+    if (m == "reward") frame.clear_reward();
+  }
+  return frame;
+}
+
+// Ground-truth progress after one executed step.
+void RecordStep(const Cell& cell, const Vector6d& action, bool trace,
+                EpisodeResult& result) {
+  const PrivilegedState p = cell.privileged();
+  result.final_lateral_error_m = p.lateral_error;
+  result.final_depth_m = p.depth;
+  result.max_depth_m = std::max(result.max_depth_m, p.depth);
+  if (trace) {
+    result.trace.push_back(
+        {cell.step_count(), p.lateral_error, p.depth, action});
+  }
+}
+}  // namespace
+
 ClosedLoopRunner::ClosedLoopRunner(client::MdfClient* client,
                                    ClosedLoopOptions options,
                                    CellConfig cell_config)
@@ -156,6 +186,16 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   MDF_RETURN_IF_ERROR(cell->Reset(seed));
   MDF_ASSIGN_OR_RETURN(std::unique_ptr<client::ControlStream> stream,
                        client_->OpenControlStream(options_.session));
+  std::vector<std::string> left_out(
+      options_.session.absent_modalities().begin(),
+      options_.session.absent_modalities().end());
+  for (const char* m : {"wrench", "pcd_partial", "proprio", "reward"}) {
+    bool in_model = false;
+    for (const auto& info : stream->started().model_info().modalities()) {
+      in_model |= info.name() == m;
+    }
+    if (!in_model) left_out.push_back(m);
+  }
 
   EpisodeResult result;
   result.seed = seed;
@@ -171,14 +211,15 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
     MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
     const uint64_t decision_seq = ++frame_seq;
     // Timestamps are simulated time, so observation age is in sim time.
-    const mdf::v1::Frame frame =
+    const mdf::v1::Frame frame = ForServer(
         ToFrame(obs, have_action ? &last_action : nullptr,
                 static_cast<int64_t>(cell->step_count()) * period_ns,
-                decision_seq, options_.corruption, rng, options_.raw_clouds);
+                decision_seq, options_.corruption, rng, options_.raw_clouds),
+        left_out);
     const auto sent = Clock::now();
     if (!stream->Send(frame)) break;
 
-    // Chunks for earlier (intermediate) frames may still arrive first.
+    // Only decision frames get chunks; match by frame_seq all the same.
     mdf::v1::ActionChunk chunk;
     bool got = false;
     for (int i = 0; i < options_.max_wait_chunks; ++i) {
@@ -216,13 +257,17 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
       MDF_RETURN_IF_ERROR(cell->Step(action));
       last_action = cell->last_action();  // as executed (clipped)
       have_action = true;
+      RecordStep(*cell, last_action, options_.trace, result);
       if (i + 1 < n && !cell->done()) {
-        // Intermediate frame: keeps the server's history window complete.
+        // Intermediate frame: keeps the server's history window complete;
+        // history-only, so the server samples no chunk for it.
         MDF_ASSIGN_OR_RETURN(const Observation mid, cell->Observe());
-        if (!stream->Send(ToFrame(
-                mid, &last_action,
-                static_cast<int64_t>(cell->step_count()) * period_ns,
-                ++frame_seq, options_.corruption, rng, options_.raw_clouds))) {
+        if (!stream->SendHistoryOnly(ForServer(
+                ToFrame(mid, &last_action,
+                        static_cast<int64_t>(cell->step_count()) * period_ns,
+                        ++frame_seq, options_.corruption, rng,
+                        options_.raw_clouds),
+                left_out))) {
           break;
         }
       }
@@ -233,6 +278,29 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   result.steps = cell->step_count();
   result.sim_seconds = cell->step_count() / cell_config_.policy_hz;
   result.wall_seconds = Seconds(Clock::now() - wall_start);
+  return result;
+}
+
+absl::StatusOr<EpisodeResult> RunExpertEpisode(uint64_t seed,
+                                               const CellConfig& cell_config) {
+  EpisodeResult result;
+  MDF_ASSIGN_OR_RETURN(std::unique_ptr<Cell> cell, Cell::Create(cell_config));
+  MDF_RETURN_IF_ERROR(cell->Reset(seed));
+  Expert expert;
+  expert.Reset(*cell, seed);
+  const auto wall_start = Clock::now();
+  while (!cell->done()) {
+    MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
+    (void)obs;  // The expert reads privileged state; observe as the robot.
+    MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
+    RecordStep(*cell, cell->last_action(), false, result);
+  }
+  result.seed = seed;
+  result.success = cell->success();
+  result.steps = cell->step_count();
+  result.sim_seconds = cell->step_count() / cell_config.policy_hz;
+  result.wall_seconds = Seconds(Clock::now() - wall_start);
+  result.model_name = "expert";
   return result;
 }
 
@@ -274,6 +342,14 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
                           const Summary& summary) {
   nlohmann::json episodes = nlohmann::json::array();
   for (const EpisodeResult& r : results) {
+    nlohmann::json trace = nlohmann::json::array();
+    for (const StepTrace& t : r.trace) {
+      trace.push_back({{"step", t.step},
+                       {"lateral_error_m", t.lateral_error_m},
+                       {"depth_m", t.depth_m},
+                       {"action", std::vector<double>(t.action.data(),
+                                                      t.action.data() + 6)}});
+    }
     episodes.push_back(
         {{"seed", r.seed},
          {"success", r.success},
@@ -285,9 +361,13 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
          {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
          {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
          {"chunk_latency_s", r.chunk_latency_s},
+         {"final_lateral_error_m", r.final_lateral_error_m},
+         {"final_depth_m", r.final_depth_m},
+         {"max_depth_m", r.max_depth_m},
          {"model", r.model_name},
          {"model_version", r.model_version},
-         {"action_digest", absl::StrFormat("%016x", r.action_digest)}});
+         {"action_digest", absl::StrFormat("%016x", r.action_digest)},
+         {"trace", trace}});
   }
   const auto& so = options.session;
   std::vector<std::string> absent(so.absent_modalities().begin(),
@@ -297,6 +377,8 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
             {"horizon", so.horizon()},
             {"mode", mdf::v1::SampleMode_Name(so.mode())},
             {"steps", so.sampling().steps()},
+            {"eta", so.sampling().eta()},
+            {"estimate_state", so.estimate_state()},
             {"absent_modalities", absent},
             {"execute_actions", options.execute_actions},
             {"raw_clouds", options.raw_clouds},

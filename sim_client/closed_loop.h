@@ -48,11 +48,21 @@ struct ClosedLoopOptions {
   // Corrupts the locally preprocessed cloud; not with raw_clouds.
   CloudCorruption corruption;
   int max_wait_chunks = 64;  // chunks read while waiting for the decision one
+  bool trace = false;        // record EpisodeResult::trace
   // Thin-client mode (issue 9): send the camera's raw cloud (every ray hit,
   // camera frame, with camera_to_base) and let the server preprocess it,
   // instead of the locally preprocessed 512-point pcd_partial. Both give the
   // model bit-identical clouds (same pointcloud::PreprocessCameraCloud call).
   bool raw_clouds = false;
+};
+
+// One policy step of an episode, from privileged ground truth (diagnostics:
+// how close the policy got; never sent to the server).
+struct StepTrace {
+  int step = 0;
+  double lateral_error_m = 0.0;        // peg tip to hole axis
+  double depth_m = 0.0;                // tip below the entrance, < 0 above
+  Vector6d action = Vector6d::Zero();  // as executed (clipped)
 };
 
 struct EpisodeResult {
@@ -69,6 +79,11 @@ struct EpisodeResult {
   // FNV-1a over the float bits of every executed action, in order: equal
   // digests = the same actions (e.g. raw vs locally preprocessed clouds).
   uint64_t action_digest = 0xcbf29ce484222325ull;
+  // Final and best (smallest lateral error while within 5 mm of the entrance)
+  // ground-truth errors, always filled; per-step records if options.trace.
+  double final_lateral_error_m = 0.0, final_depth_m = 0.0;
+  double max_depth_m = -1.0;
+  std::vector<StepTrace> trace;
 };
 
 struct Summary {
@@ -115,6 +130,11 @@ class ClosedLoopRunner {
   ClosedLoopOptions options_;
   CellConfig cell_config_;
 };
+
+// Runs one episode from `seed` with the scripted expert instead of a served
+// policy (Table 1's reference row); no server involved, no chunk latencies.
+absl::StatusOr<EpisodeResult> RunExpertEpisode(
+    uint64_t seed, const CellConfig& cell_config = CellConfig());
 
 // Success rate with a 95 % Wilson interval, insertion time and chunk-latency
 // percentiles over `results`.
