@@ -21,6 +21,8 @@
 #include "model/run_job.h"
 #include "model/sampling_job.h"
 
+#include "model/monitor_calibration.h"
+
 #if MDF_HAVE_TORCH
 #include <algorithm>
 #include <string>
@@ -217,6 +219,41 @@ BENCHMARK(BM_AnomalySweep)
     ->ArgName("global")
     ->Arg(0)
     ->Arg(1)
+    ->Unit(benchmark::kMillisecond);
+
+// Live monitoring (issue 8): the newest frame of a window of T = h frames,
+// the robot's default monitored modalities (pcd_partial, wrench, proprio,
+// reward: everything it sends but the action), 4 levels × 4 draws = 64
+// windows — the per-frame cost a monitored session adds.
+void BM_MonitorNewestFrame(benchmark::State& state) {
+  const Model& model = ReferenceModel();
+  const ModelConfig& c = model.config();
+  const int T = static_cast<int>(state.range(0));
+  const int M = c.num_modalities();
+  std::vector<uint8_t> available(size_t(T) * M, 1);
+  std::vector<bool> score(M, true);
+  for (int t = 0; t < T; ++t) available[t * M + *c.ModalityIndex("pcd_full")] = 0;
+  score[*c.ModalityIndex("action")] = false;
+  ForwardWorkspace ws;
+  int windows = 0;
+  for (auto _ : state) {
+    AnomalySpec spec = NewestFrameSpec(
+        c, T, std::vector<float>(size_t(T) * c.feature_dim(), 0.1f),
+        available, score, {}, 0, 1);
+    auto job = AnomalyJob::Create(model, std::move(spec));
+    if (!job.ok() || !RunJob(model, **job, &ws).ok()) std::abort();
+    windows = (*job)->num_windows();
+    benchmark::DoNotOptimize((*job)->result().argmax_t);
+  }
+  state.counters["windows"] = windows;
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(model.ForwardFlops(T) * windows * 1e-9,
+                         benchmark::Counter::kIsIterationInvariantRate);
+}
+BENCHMARK(BM_MonitorNewestFrame)
+    ->ArgName("T")
+    ->Arg(2)
+    ->Arg(4)
     ->Unit(benchmark::kMillisecond);
 
 #if MDF_HAVE_TORCH

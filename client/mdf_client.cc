@@ -190,6 +190,12 @@ absl::StatusOr<mdf::v1::ActionChunk> ControlStream::Read() {
   return absl::OutOfRangeError("stream ended; Close() returns its status");
 }
 
+absl::StatusOr<mdf::v1::ControlResponse> ControlStream::ReadResponse() {
+  mdf::v1::ControlResponse response;
+  if (stream_->Read(&response)) return response;
+  return absl::OutOfRangeError("stream ended; Close() returns its status");
+}
+
 void ControlStream::CloseSend() {
   if (send_closed_) return;
   send_closed_ = true;

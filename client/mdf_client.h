@@ -103,8 +103,13 @@ class ControlStream {
   // Queues a frame; false once the stream is broken (Close tells why).
   bool Send(const mdf::v1::Frame& frame);
   // Blocks for the next chunk; NOT_FOUND-free: OUT_OF_RANGE when the server
-  // ended the stream (Close gives its status).
+  // ended the stream (Close gives its status). Skips other messages
+  // (FrameScores of monitored sessions).
   absl::StatusOr<mdf::v1::ActionChunk> Read();
+  // Blocks for the next message of any kind (chunk or FrameScores);
+  // OUT_OF_RANGE when the server ended the stream. Use instead of Read on
+  // monitored sessions.
+  absl::StatusOr<mdf::v1::ControlResponse> ReadResponse();
   // Tells the server no more frames follow; it ends the stream once the
   // chunk in progress is delivered (Read then returns OUT_OF_RANGE).
   // Safe while another thread is in Read.

@@ -63,6 +63,10 @@ ABSL_FLAG(bool, clouds, true,
           "send point clouds (false: vector modalities only, so the "
           "server-overhead figure excludes point-cloud encoding)");
 ABSL_FLAG(std::string, json_out, "", "write the report as JSON here");
+ABSL_FLAG(bool, monitor, false,
+          "stream: turn on live anomaly monitoring in every session "
+          "(SessionOptions.monitoring, default options) and measure the "
+          "scores' latency too");
 
 namespace {
 
@@ -81,6 +85,9 @@ struct Recorder {
   int64_t late ABSL_GUARDED_BY(mu) = 0;
   int64_t frames ABSL_GUARDED_BY(mu) = 0;
   int64_t skipped ABSL_GUARDED_BY(mu) = 0;
+  // Monitored streams: frame sent → its FrameScores received (s).
+  std::vector<double> score_latency ABSL_GUARDED_BY(mu);
+  int64_t unscored ABSL_GUARDED_BY(mu) = 0;
   std::atomic<bool> measuring{false};
 
   void Record(grpc::StatusCode code, double latency_s, double engine_s) {
@@ -206,6 +213,7 @@ void RunStreams(mdf::client::MdfClient& client, const mdf::v1::ModelInfo& info,
       options.set_horizon(absl::GetFlag(FLAGS_horizon));
       options.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
       options.set_robot_id(absl::StrFormat("load-%d", s));
+      if (absl::GetFlag(FLAGS_monitor)) options.mutable_monitoring();
       auto stream = client.OpenControlStream(options);
       if (!stream.ok()) {
         absl::MutexLock lock(&rec.mu);
@@ -214,8 +222,21 @@ void RunStreams(mdf::client::MdfClient& client, const mdf::v1::ModelInfo& info,
       }
       std::thread reader([&, st = stream->get()] {
         while (true) {
-          absl::StatusOr<mdf::v1::ActionChunk> chunk = st->Read();
-          if (!chunk.ok()) break;
+          absl::StatusOr<mdf::v1::ControlResponse> response =
+              st->ReadResponse();
+          if (!response.ok()) break;
+          if (response->has_scores()) {
+            const mdf::v1::FrameScores& sc = response->scores();
+            const double latency =
+                (absl::GetCurrentTimeNanos() - sc.timestamp_ns()) * 1e-9;
+            if (!rec.measuring) continue;
+            absl::MutexLock lock(&rec.mu);
+            rec.score_latency.push_back(latency);
+            rec.unscored += sc.frames_unscored();
+            continue;
+          }
+          if (!response->has_chunk()) continue;
+          const mdf::v1::ActionChunk* chunk = &response->chunk();
           const double latency = (absl::GetCurrentTimeNanos() -
                                   chunk->observation_timestamp_ns()) *
                                  1e-9;
@@ -330,6 +351,11 @@ int main(int argc, char** argv) {
         rec.chunks > 0 ? static_cast<double>(rec.late) / rec.chunks : NAN;
     report["chunks_per_s"] = rec.chunks / duration;
     report["chunk_latency"] = Summary(rec.latency);
+    if (absl::GetFlag(FLAGS_monitor)) {
+      report["monitor"] = true;
+      report["score_latency"] = Summary(rec.score_latency);
+      report["frames_unscored"] = rec.unscored;
+    }
   } else {
     report["concurrency"] = absl::GetFlag(FLAGS_concurrency);
     report["rpc"] = absl::GetFlag(FLAGS_rpc);

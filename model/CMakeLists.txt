@@ -30,6 +30,8 @@ mdf_add_library(mdf_model
     sampling_job.cc
     anomaly_job.cc
     run_job.cc
+    score_calibration.cc
+    monitor_calibration.cc
   DEPS
     mdf_common absl::status absl::statusor absl::strings
     nlohmann_json::nlohmann_json

@@ -1,5 +1,6 @@
 #include "model/anomaly_job.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -42,6 +43,22 @@ absl::StatusOr<std::unique_ptr<AnomalyJob>> AnomalyJob::Create(
                    absl::StrCat("must be empty or hold T*M = ", T * M,
                                 " entries, got ", spec.available.size()));
   }
+  if (spec.scored.empty()) spec.scored = spec.available;
+  if (spec.scored.size() != size_t(T) * M) {
+    return Invalid("scored",
+                   absl::StrCat("must be empty or hold T*M = ", T * M,
+                                " entries, got ", spec.scored.size()));
+  }
+  for (size_t i = 0; i < spec.scored.size(); ++i) {
+    if (spec.scored[i] && !spec.available[i]) {
+      return Invalid(absl::StrCat("scored[", i, "]"),
+                     "cell is not available, so it cannot be scored");
+    }
+  }
+  if (spec.max_windows_per_step < 0) {
+    return Invalid("max_windows_per_step",
+                   absl::StrCat("must be >= 0, got ", spec.max_windows_per_step));
+  }
   if (spec.levels.empty()) spec.levels = c.anomaly.levels;
   for (size_t i = 0; i < spec.levels.size(); ++i) {
     if (spec.levels[i] < 1 || spec.levels[i] >= K) {
@@ -77,7 +94,7 @@ absl::StatusOr<std::unique_ptr<AnomalyJob>> AnomalyJob::Create(
   if (spec.z_score) {
     for (int m = 0; m < M; ++m) {
       bool scored = false;
-      for (int t = 0; t < T; ++t) scored |= spec.available[t * M + m] != 0;
+      for (int t = 0; t < T; ++t) scored |= spec.scored[t * M + m] != 0;
       if (scored && !job->nominal_[m].has_value()) {
         return absl::FailedPreconditionError(
             absl::StrCat("z_score requested but the model has no "
@@ -88,6 +105,7 @@ absl::StatusOr<std::unique_ptr<AnomalyJob>> AnomalyJob::Create(
   }
   job->z_score_ = spec.z_score;
   job->available_ = spec.available;
+  job->scored_ = spec.scored;
   job->levels_ = spec.levels;
   for (int l : job->levels_) job->weights_.push_back(sched.AnomalyKlWeight(l));
   job->draws_ = spec.draws;
@@ -117,7 +135,7 @@ absl::StatusOr<std::unique_ptr<AnomalyJob>> AnomalyJob::Create(
         job->queries_.push_back({-1, l, d});
       } else {
         for (int cell = 0; cell < T * M; ++cell) {
-          if (job->available_[cell]) job->queries_.push_back({cell, l, d});
+          if (job->scored_[cell]) job->queries_.push_back({cell, l, d});
         }
       }
     }
@@ -147,18 +165,34 @@ absl::StatusOr<std::unique_ptr<AnomalyJob>> AnomalyJob::Create(
     }
     job->windows_[w] = WindowRef{T, f, lv};
   }
+  job->per_round_ = spec.max_windows_per_step > 0
+                        ? static_cast<size_t>(spec.max_windows_per_step)
+                        : std::max<size_t>(nw, 1);
+  job->sum_.assign(size_t(T) * M, 0.0);
   return job;
+}
+
+std::span<const WindowRef> AnomalyJob::PendingWindows() const {
+  const size_t n = std::min(per_round_, windows_.size() - next_);
+  return std::span<const WindowRef>(windows_).subspan(next_, n);
+}
+
+int AnomalyJob::remaining_steps() const {
+  if (done_) return 0;
+  const size_t left = windows_.size() - next_;
+  return std::max(1, static_cast<int>((left + per_round_ - 1) / per_round_));
 }
 
 void AnomalyJob::Advance(std::span<const float* const> eps_hat) {
   const size_t td = size_t(T_) * D_;
-  std::vector<double> sum(size_t(T_) * M_, 0.0);
-  for (size_t w = 0; w < queries_.size(); ++w) {
+  const size_t round = PendingWindows().size();
+  for (size_t r = 0; r < round; ++r) {
+    const size_t w = next_ + r;
     const Query& q = queries_[w];
     const float* e = &eps_[(size_t(q.level) * draws_ + q.draw) * td];
-    const float* eh = eps_hat[w];
+    const float* eh = eps_hat[r];
     for (int cell = 0; cell < T_ * M_; ++cell) {
-      if (!available_[cell] || (q.cell >= 0 && cell != q.cell)) continue;
+      if (!scored_[cell] || (q.cell >= 0 && cell != q.cell)) continue;
       const int t = cell / M_, m = cell % M_;
       double sq = 0.0;
       for (int j = 0; j < dims_[m]; ++j) {
@@ -166,18 +200,20 @@ void AnomalyJob::Advance(std::span<const float* const> eps_hat) {
         const double diff = double(e[i]) - double(eh[i]);
         sq += diff * diff;
       }
-      sum[cell] += weights_[q.level] * sq / dims_[m];
+      sum_[cell] += weights_[q.level] * sq / dims_[m];
     }
   }
+  next_ += round;
+  if (next_ < windows_.size()) return;
   result_.num_timesteps = T_;
   result_.num_modalities = M_;
   result_.z_scored = z_score_;
-  result_.scores.assign(sum.size(), std::numeric_limits<double>::quiet_NaN());
+  result_.scores.assign(sum_.size(), std::numeric_limits<double>::quiet_NaN());
   const double n = double(levels_.size()) * draws_;
   double best = -std::numeric_limits<double>::infinity();
   for (int cell = 0; cell < T_ * M_; ++cell) {
-    if (!available_[cell]) continue;
-    double s = sum[cell] / n;
+    if (!scored_[cell]) continue;
+    double s = sum_[cell] / n;
     const int m = cell % M_;
     if (z_score_ && nominal_[m].has_value()) {
       s = (s - nominal_[m]->mean) / nominal_[m]->std;

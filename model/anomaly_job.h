@@ -18,13 +18,18 @@
 // z-scored per modality: (score - nominal.mean) / nominal.std, from the
 // model config's ModalityConfig::anomaly_nominal.
 //
-// Modes. kSweeping: one window per (cell, level, draw) with only that cell
-// noised (others clean at level 0) — T·M·|I|·draws windows. kGlobal: one
-// window per (level, draw) with every cell noised together; each cell is
-// scored from that shared prediction. Either way every query is issued in a
-// single PendingWindows() round (remaining_steps() is 1, then 0).
+// Modes. kSweeping: one window per (scored cell, level, draw) with only that
+// cell noised (others clean at level 0) — T·M·|I|·draws windows when every
+// cell is scored. kGlobal: one window per (level, draw) with every available
+// cell noised together; each scored cell is scored from that shared
+// prediction. By default every query is issued in a single PendingWindows()
+// round (remaining_steps() is 1, then 0); spec.max_windows_per_step splits
+// the queries into rounds of at most that many windows (same scores: every
+// window is independent of the others, and the engine is batch-invariant).
 // Unavailable cells (spec.available) are held at level K-1 with a fixed
 // N(0, I) draw in every window and get no score (NaN), never the argmax.
+// Available cells outside spec.scored are clean conditions (sweeping) and get
+// no score (NaN) either: live monitoring scores only the newest frame's cells.
 //
 // Noise: NormalRng(spec.seed) draws ε as a [|I|, draws, T, D] block
 // (level-major), then a [T, D] block for unavailable cells. Sweeping query
@@ -60,6 +65,14 @@ struct AnomalySpec {
   uint64_t seed = 0;
   bool z_score = false;    // Needs anomaly_nominal on every scored modality.
   std::vector<float> eps;  // Optional [|I|, draws, T, D] (parity hook).
+  // [T, M] row-major, 1 = score this cell (it must be available). Empty =
+  // every available cell.
+  std::vector<uint8_t> scored;
+  // Windows per PendingWindows() round, >= 0; 0 = all in one round. A
+  // scheduler admits a job while its pending windows fit the batch, so a
+  // sweep split this way shares forward passes with other jobs instead of
+  // waiting for an empty batch.
+  int max_windows_per_step = 0;
 };
 
 struct AnomalyResult {
@@ -74,17 +87,17 @@ struct AnomalyResult {
 class AnomalyJob : public EngineJob {
  public:
   // INVALID_ARGUMENT naming the spec field ("num_timesteps", "values",
-  // "available", "levels[i]", "draws", "eps"); FAILED_PRECONDITION naming
-  // the modality if z_score is requested without its nominal stats.
+  // "available", "scored", "levels[i]", "draws", "eps",
+  // "max_windows_per_step"); FAILED_PRECONDITION naming the modality if
+  // z_score is requested without its nominal stats.
   static absl::StatusOr<std::unique_ptr<AnomalyJob>> Create(const Model& model,
                                                             AnomalySpec spec);
 
   bool done() const override { return done_; }
-  std::span<const WindowRef> PendingWindows() const override {
-    return windows_;
-  }
+  // The next round: windows [next_, next_ + round size).
+  std::span<const WindowRef> PendingWindows() const override;
   void Advance(std::span<const float* const> eps) override;
-  int remaining_steps() const override { return done_ ? 0 : 1; }
+  int remaining_steps() const override;
 
   // Valid once done().
   const AnomalyResult& result() const { return result_; }
@@ -97,6 +110,7 @@ class AnomalyJob : public EngineJob {
   AnomalyMode mode_ = AnomalyMode::kSweeping;
   std::vector<int> offsets_, dims_;
   std::vector<uint8_t> available_;
+  std::vector<uint8_t> scored_;
   std::vector<int> levels_;
   std::vector<double> weights_;  // AnomalyKlWeight per level.
   int draws_ = 0;
@@ -113,6 +127,9 @@ class AnomalyJob : public EngineJob {
   std::vector<float> features_;      // [num_windows, T, D].
   std::vector<int32_t> levels_buf_;  // [num_windows, T, M].
   std::vector<WindowRef> windows_;
+  size_t next_ = 0;        // First window of the next round.
+  size_t per_round_ = 0;   // Windows per round (>= 1).
+  std::vector<double> sum_;  // [T, M] KL sums over the rounds so far.
   AnomalyResult result_;
   bool done_ = false;
 };

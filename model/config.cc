@@ -70,6 +70,14 @@ int ModelConfig::feature_offset(int m) const {
   return off;
 }
 
+const MonitorCalibration* ModelConfig::FindMonitorCalibration(
+    int window) const {
+  for (const MonitorCalibration& c : monitor_calibration) {
+    if (c.window == window) return &c;
+  }
+  return nullptr;
+}
+
 absl::Status ModelConfig::Validate() const {
   const TransformerConfig& t = transformer;
   MDF_RETURN_IF_ERROR(CheckPositive("transformer.d_model", t.d_model));
@@ -203,6 +211,42 @@ absl::Status ModelConfig::Validate() const {
                                 "], got ", default_sampling_steps));
   }
   MDF_RETURN_IF_ERROR(CheckPositive("control_rate_hz", control_rate_hz));
+  std::set<int> windows;
+  for (size_t i = 0; i < monitor_calibration.size(); ++i) {
+    const MonitorCalibration& mc = monitor_calibration[i];
+    const std::string f = absl::StrCat("monitor_calibration[", i, "]");
+    if (mc.window < 1 || mc.window > t.t_max) {
+      return Invalid(f + ".window", absl::StrCat("must be in [1, t_max = ",
+                                                 t.t_max, "], got ", mc.window));
+    }
+    if (!windows.insert(mc.window).second) {
+      return Invalid(f + ".window",
+                     absl::StrCat("duplicates window ", mc.window));
+    }
+    if (mc.levels.empty()) return Invalid(f + ".levels", "must not be empty");
+    for (size_t k = 0; k < mc.levels.size(); ++k) {
+      if (mc.levels[k] < 1 || mc.levels[k] >= schedule.num_train_steps) {
+        return Invalid(absl::StrCat(f, ".levels[", k, "]"),
+                       absl::StrCat("must be in [1, ", schedule.num_train_steps,
+                                    "), got ", mc.levels[k]));
+      }
+    }
+    if (mc.draws < 1) {
+      return Invalid(f + ".draws", absl::StrCat("must be >= 1, got ", mc.draws));
+    }
+    for (size_t k = 0; k < mc.unobserved.size(); ++k) {
+      if (!names.contains(mc.unobserved[k])) {
+        return Invalid(absl::StrCat(f, ".unobserved[", k, "]"),
+                       absl::StrCat("unknown modality '", mc.unobserved[k],
+                                    "'"));
+      }
+    }
+    for (const auto& [name, stats] : mc.modalities) {
+      const std::string mf = absl::StrCat(f, ".modalities.", name);
+      if (!names.contains(name)) return Invalid(mf, "is not a model modality");
+      MDF_RETURN_IF_ERROR(stats.Validate(mf));
+    }
+  }
   if (!env.is_object()) return Invalid("env", "must be a JSON object");
   if (!provenance.is_object()) {
     return Invalid("provenance", "must be a JSON object");
@@ -247,6 +291,13 @@ nlohmann::json ModelConfig::ToJson() const {
   j["control_rate_hz"] = control_rate_hz;
   j["env"] = env;
   j["provenance"] = provenance;
+  if (!monitor_calibration.empty()) {
+    json cal = json::array();
+    for (const MonitorCalibration& mc : monitor_calibration) {
+      cal.push_back(mc.ToJson());
+    }
+    j["monitor_calibration"] = std::move(cal);
+  }
   return j;
 }
 
@@ -323,6 +374,19 @@ absl::StatusOr<ModelConfig> ModelConfig::FromJson(const nlohmann::json& j) {
   MDF_RETURN_IF_ERROR(Get(j, "", "control_rate_hz", &c.control_rate_hz));
   if (j.contains("env")) c.env = j["env"];
   if (j.contains("provenance")) c.provenance = j["provenance"];
+  if (j.contains("monitor_calibration")) {
+    const json& cal = j["monitor_calibration"];
+    if (!cal.is_array()) {
+      return Invalid("monitor_calibration", "must be an array");
+    }
+    for (size_t i = 0; i < cal.size(); ++i) {
+      MDF_ASSIGN_OR_RETURN(
+          MonitorCalibration mc,
+          MonitorCalibration::FromJson(
+              cal[i], absl::StrCat("monitor_calibration[", i, "]")));
+      c.monitor_calibration.push_back(std::move(mc));
+    }
+  }
   MDF_RETURN_IF_ERROR(c.Validate());
   return c;
 }

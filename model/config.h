@@ -17,7 +17,13 @@
 //                    "anomaly_nominal"*: {"mean", "std"}}],
 //    "anomaly": {"levels": [], "draws"},
 //    "default_sampling_steps", "control_rate_hz",
-//    "env"*: {}, "provenance"*: {}}
+//    "env"*: {}, "provenance"*: {},
+//    "monitor_calibration"*: [{"window", "levels", "draws", "unobserved",
+//                              "modalities": {name: {"count", "mean", "std",
+//                                                    "quantiles"}},
+//                              "source"}]}
+// (model/score_calibration.h). Optional keys keep older files readable; a
+// reader ignores keys it does not know, so older servers read newer files.
 //
 // Thread-safety: a plain value type; const methods are safe to call
 // concurrently.
@@ -32,6 +38,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "model/score_calibration.h"
 #include "nlohmann/json.hpp"
 
 namespace mdf {
@@ -112,6 +119,9 @@ struct ModelConfig {
   double control_rate_hz = 10.0;                         // > 0.
   nlohmann::json env = nlohmann::json::object();         // Task/env config.
   nlohmann::json provenance = nlohmann::json::object();  // Training info.
+  // Live-monitoring score calibrations, at most one per window length
+  // (`mdf_train calibrate`). Empty = not calibrated.
+  std::vector<MonitorCalibration> monitor_calibration;
 
   // D = Σ feature_dim over modalities.
   int feature_dim() const;
@@ -121,6 +131,8 @@ struct ModelConfig {
   absl::StatusOr<int> ModalityIndex(std::string_view name) const;
   // First dim of modality m inside a token's D features. REQUIRES: 0<=m<M.
   int feature_offset(int m) const;
+  // The monitor calibration for windows of `window` frames, or null.
+  const MonitorCalibration* FindMonitorCalibration(int window) const;
 
   // OK, or INVALID_ARGUMENT whose message names the offending field, e.g.
   // "modalities[2].std[4] must be > 0, got 0".

@@ -14,6 +14,7 @@ mdf_add_library(mdf_serving
     scheduler.cc
     request_builder.cc
     serving_core.cc
+    monitor.cc
     session.cc
   DEPS
     mdf_model mdf_proto mdf_common

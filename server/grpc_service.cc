@@ -149,6 +149,11 @@ class StreamWriter : public SessionSink {
     *response.mutable_chunk() = std::move(chunk);
     Send(std::move(response));
   }
+  void OnScores(mdf::v1::FrameScores scores) override {
+    mdf::v1::ControlResponse response;
+    *response.mutable_scores() = std::move(scores);
+    Send(std::move(response));
+  }
   void OnEnd(absl::Status status) override { Finish(std::move(status)); }
 
   void Send(mdf::v1::ControlResponse response) {

@@ -1,5 +1,7 @@
 #include "server/metrics.h"
 
+#include <cmath>
+
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 
@@ -13,6 +15,17 @@ prometheus::Histogram::BucketBoundaries LatencyBuckets() {
 }
 
 namespace {
+
+// 1e-5 .. 1e3 in half decades: raw anomaly KL spans orders of magnitude.
+prometheus::Histogram::BucketBoundaries RawScoreBuckets() {
+  prometheus::Histogram::BucketBoundaries buckets;
+  for (int i = 0; i <= 16; ++i) buckets.push_back(std::pow(10.0, -5 + 0.5 * i));
+  return buckets;
+}
+
+prometheus::Histogram::BucketBoundaries ZScoreBuckets() {
+  return {-2, -1, 0, 1, 2, 3, 4, 5, 6, 8, 10, 15, 20, 50, 100};
+}
 
 prometheus::Histogram::BucketBoundaries PowersOfTwo(int max_exponent) {
   prometheus::Histogram::BucketBoundaries buckets;
@@ -102,6 +115,43 @@ ServerMetrics::ServerMetrics()
                      .Name("mdf_model_info")
                      .Help("The served model version (value is always 1)")
                      .Register(*registry_);
+  anomaly_raw_ =
+      &prometheus::BuildHistogram()
+           .Name("mdf_anomaly_raw_score")
+           .Help(
+               "Monitored sessions: anomaly KL (nats) of each scored frame, by "
+               "modality")
+           .Register(*registry_);
+  anomaly_z_ =
+      &prometheus::BuildHistogram()
+           .Name("mdf_anomaly_z_score")
+           .Help(
+               "Monitored sessions: calibrated anomaly z-score of each scored "
+               "frame, by modality")
+           .Register(*registry_);
+  alerts_ = &prometheus::BuildCounter()
+                 .Name("mdf_anomaly_alerts_total")
+                 .Help("Monitored sessions: anomaly alerts raised, by modality")
+                 .Register(*registry_);
+  frames_scored_ = &prometheus::BuildCounter()
+                        .Name("mdf_frames_scored_total")
+                        .Help("Monitored sessions: frames scored")
+                        .Register(*registry_)
+                        .Add({});
+  frames_unscored_ =
+      &prometheus::BuildCounter()
+           .Name("mdf_frames_unscored_total")
+           .Help(
+               "Monitored sessions: frames dropped unscored because the "
+               "scorer fell behind")
+           .Register(*registry_)
+           .Add({});
+  scoring_latency_ =
+      &prometheus::BuildHistogram()
+           .Name("mdf_scoring_latency_seconds")
+           .Help("Monitored sessions: frame arrival to its scores being sent")
+           .Register(*registry_)
+           .Add({}, LatencyBuckets());
   prometheus::BuildGauge()
       .Name("mdf_build_info")
       .Help("Build of the server (value is always 1)")
@@ -174,6 +224,42 @@ void ServerMetrics::SetServedModel(const std::string& model, int64_t version,
                                     {"version", absl::StrCat(version)},
                                     {"checksum", checksum}});
   served_info_->Set(1);
+}
+
+ServerMetrics::ModalityMetrics& ServerMetrics::Modality(
+    const std::string& name) {
+  auto it = modality_cache_.find(name);
+  if (it != modality_cache_.end()) return it->second;
+  ModalityMetrics m;
+  m.raw = &anomaly_raw_->Add({{"modality", name}}, RawScoreBuckets());
+  m.z = &anomaly_z_->Add({{"modality", name}}, ZScoreBuckets());
+  m.alerts = &alerts_->Add({{"modality", name}});
+  return modality_cache_.emplace(name, m).first->second;
+}
+
+void ServerMetrics::ObserveAnomalyScore(const std::string& modality,
+                                        double raw, std::optional<double> z) {
+  ModalityMetrics m;
+  {
+    absl::MutexLock lock(&mu_);
+    m = Modality(modality);
+  }
+  m.raw->Observe(raw);
+  if (z.has_value()) m.z->Observe(*z);
+}
+
+void ServerMetrics::CountAlert(const std::string& modality) {
+  ModalityMetrics m;
+  {
+    absl::MutexLock lock(&mu_);
+    m = Modality(modality);
+  }
+  m.alerts->Increment();
+}
+
+void ServerMetrics::CountScoredFrame(double latency_seconds) {
+  frames_scored_->Increment();
+  scoring_latency_->Observe(latency_seconds);
 }
 
 }  // namespace mdf::serving

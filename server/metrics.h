@@ -13,6 +13,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <utility>
 
@@ -72,6 +73,21 @@ class ServerMetrics {
   void SetServedModel(const std::string& model, int64_t version,
                       const std::string& checksum);
 
+  // Live monitoring (issue 8). mdf_anomaly_raw_score{modality} (nats, log
+  // buckets 1e-5..1e3) and, when calibrated, mdf_anomaly_z_score{modality}
+  // (buckets -2..100): one observation per scored frame and modality.
+  void ObserveAnomalyScore(const std::string& modality, double raw,
+                           std::optional<double> z);
+  // mdf_anomaly_alerts_total{modality}: alerts raised.
+  void CountAlert(const std::string& modality);
+  // mdf_frames_scored_total / mdf_frames_unscored_total (dropped by a
+  // scorer that fell behind), and mdf_scoring_latency_seconds (frame arrival
+  // to its FrameScores being sent).
+  void CountScoredFrame(double latency_seconds);
+  void CountUnscoredFrames(uint64_t n) {
+    frames_unscored_->Increment(static_cast<double>(n));
+  }
+
  private:
   prometheus::Counter& LoadCounter(const std::string& model, bool success)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -92,6 +108,12 @@ class ServerMetrics {
   prometheus::Family<prometheus::Counter>* model_loads_;
   prometheus::Family<prometheus::Gauge>* model_load_failing_;
   prometheus::Family<prometheus::Gauge>* model_info_;
+  prometheus::Family<prometheus::Histogram>* anomaly_raw_;
+  prometheus::Family<prometheus::Histogram>* anomaly_z_;
+  prometheus::Family<prometheus::Counter>* alerts_;
+  prometheus::Counter* frames_scored_;
+  prometheus::Counter* frames_unscored_;
+  prometheus::Histogram* scoring_latency_;
 
   absl::Mutex mu_;
   std::map<std::pair<std::string, int>, prometheus::Histogram*> request_cache_
@@ -99,6 +121,14 @@ class ServerMetrics {
   std::map<std::string, prometheus::Counter*> session_end_cache_
       ABSL_GUARDED_BY(mu_);
   prometheus::Gauge* served_info_ ABSL_GUARDED_BY(mu_) = nullptr;
+  struct ModalityMetrics {
+    prometheus::Histogram* raw = nullptr;
+    prometheus::Histogram* z = nullptr;
+    prometheus::Counter* alerts = nullptr;
+  };
+  ModalityMetrics& Modality(const std::string& name)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  std::map<std::string, ModalityMetrics> modality_cache_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace mdf::serving

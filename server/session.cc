@@ -1,5 +1,6 @@
 #include "server/session.h"
 
+#include <optional>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -59,8 +60,33 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
     rules.forbidden[*m] = true;
   }
 
+  std::optional<MonitorSettings> monitoring;
+  if (options.has_monitoring()) {
+    MDF_ASSIGN_OR_RETURN(
+        monitoring,
+        ResolveMonitoring(*served->model, options.monitoring(),
+                          options.history(), rules.forbidden,
+                          core->scheduler().options().max_batch_windows,
+                          sampling.seed ^ 0x6D6F6E69746F72ull));
+  }
+
   std::shared_ptr<ControlSession> session(new ControlSession(
       core, std::move(served), std::move(id), std::move(sink)));
+  if (monitoring.has_value()) {
+    std::weak_ptr<ControlSession> weak = session;
+    session->monitor_ = std::make_shared<SessionMonitor>(
+        core, session->served_, *std::move(monitoring),
+        [weak] {
+          std::shared_ptr<ControlSession> s = weak.lock();
+          return s == nullptr || s->closed();
+        },
+        [weak](mdf::v1::FrameScores scores) {
+          if (auto s = weak.lock()) s->EmitScores(std::move(scores));
+        },
+        [weak] {
+          if (auto s = weak.lock()) s->EndIfDrained();
+        });
+  }
   session->window_.history = options.history();
   session->window_.horizon = options.horizon();
   session->window_.mode = options.mode() == mdf::v1::SAMPLE_MODE_WORLD_ACTION
@@ -75,9 +101,15 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
       config.control_rate_hz > 0 ? 1.0 / config.control_rate_hz : 0.1;
   session->robot_id_ = options.robot_id();
   if (core->metrics() != nullptr) core->metrics()->AddSessions(1);
-  spdlog::info("session {} opened (robot '{}', model {} v{}, h={} H={})",
-               session->id_, session->robot_id_, session->served_->name,
-               session->served_->version, options.history(), options.horizon());
+  spdlog::info(
+      "session {} opened (robot '{}', model {} v{}, h={} H={}{})",
+      session->id_, session->robot_id_, session->served_->name,
+      session->served_->version, options.history(), options.horizon(),
+      session->monitor_ == nullptr
+          ? ""
+          : session->monitor_->settings().status.calibrated()
+                ? ", monitored"
+                : ", monitored (uncalibrated: raw scores, no alerts)");
   return session;
 }
 
@@ -97,6 +129,7 @@ mdf::v1::SessionStarted ControlSession::started() const {
   mdf::v1::SessionStarted s;
   s.set_session_id(id_);
   *s.mutable_model_info() = served_->info;
+  if (monitor_ != nullptr) *s.mutable_monitoring() = monitor_->settings().status;
   return s;
 }
 
@@ -126,7 +159,23 @@ void ControlSession::FinishWhenIdle() {
     half_closed_ = true;
     if (busy_) return;  // Process ends the session when it goes idle.
   }
+  EndIfDrained();
+}
+
+void ControlSession::EndIfDrained() {
+  {
+    absl::MutexLock lock(&mu_);
+    if (ended_ || !half_closed_ || busy_ || !inbox_.empty()) return;
+  }
+  // A busy monitor calls back here once its last scores are out.
+  if (monitor_ != nullptr && !monitor_->idle()) return;
   End(absl::OkStatus(), "closed");
+}
+
+void ControlSession::EmitScores(mdf::v1::FrameScores scores) {
+  absl::MutexLock sink(&sink_mu_);
+  if (closed()) return;
+  sink_->OnScores(std::move(scores));
 }
 
 void ControlSession::Close(const std::string& reason) {
@@ -144,6 +193,8 @@ void ControlSession::Close(const std::string& reason) {
 }
 
 void ControlSession::End(absl::Status status, const std::string& reason) {
+  // The sink may drop the last external reference while OnEnd runs.
+  const std::shared_ptr<ControlSession> keep = shared_from_this();
   {
     absl::MutexLock lock(&mu_);
     if (ended_) return;
@@ -155,6 +206,7 @@ void ControlSession::End(absl::Status status, const std::string& reason) {
     core_->metrics()->CountSessionEnd(reason);
   }
   spdlog::info("session {} ended ({}): {}", id_, reason, status.ToString());
+  absl::MutexLock sink(&sink_mu_);
   sink_->OnEnd(std::move(status));
 }
 
@@ -184,7 +236,7 @@ void ControlSession::Process() {
     }
   }
   if (batch.empty()) {  // Idle after the robot closed its side.
-    End(absl::OkStatus(), "closed");
+    EndIfDrained();
     return;
   }
   // Frames enter the history in order, each encoded once, here; only the
@@ -193,8 +245,9 @@ void ControlSession::Process() {
   // (at 64 robots x 10 Hz that is most of the point-cloud encoder's work).
   const Model& model = *served_->model;
   std::vector<EncodedFrame> encoded;
+  // A monitored session scores every frame, so it encodes every frame.
   const size_t first_kept =
-      batch.size() > static_cast<size_t>(window_.history)
+      monitor_ == nullptr && batch.size() > static_cast<size_t>(window_.history)
           ? batch.size() - static_cast<size_t>(window_.history)
           : 0;
   encoded.reserve(batch.size() - first_kept);
@@ -211,6 +264,7 @@ void ControlSession::Process() {
   const absl::Time arrival = batch.back().arrival;
   const uint64_t skipped = batch.size() - 1;
   std::vector<EncodedFrame> window;
+  std::vector<std::vector<EncodedFrame>> scored;  // Window ending at each.
   {
     absl::MutexLock lock(&mu_);
     for (EncodedFrame& f : encoded) {
@@ -218,8 +272,13 @@ void ControlSession::Process() {
       if (static_cast<int>(history_.size()) > window_.history) {
         history_.pop_front();
       }
+      if (monitor_ != nullptr) scored.emplace_back(history_.begin(), history_.end());
     }
     window.assign(history_.begin(), history_.end());
+  }
+  for (size_t i = 0; i < scored.size(); ++i) {
+    const size_t b = first_kept + i;  // == i: monitored sessions keep all.
+    monitor_->Enqueue(std::move(scored[i]), first_index + b, batch[b].arrival);
   }
   PolicyWindow w = window_;
   w.history = static_cast<int>(window.size());  // Fewer until it fills.
@@ -294,7 +353,11 @@ void ControlSession::OnSampled(absl::Status status,
     core_->metrics()->CountChunk(latency > control_period_s_);
     if (skipped > 0) core_->metrics()->CountFramesSkipped(skipped);
   }
-  sink_->OnChunk(std::move(chunk));
+  {
+    absl::MutexLock sink(&sink_mu_);
+    if (closed()) return;
+    sink_->OnChunk(std::move(chunk));
+  }
   Process();  // Next: whatever arrived meanwhile.
 }
 

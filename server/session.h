@@ -10,6 +10,11 @@
 // sample could ever see them. The session pins the model version it was
 // opened on: cached latents belong to that version's encoder.
 //
+// Monitored sessions (SessionOptions.monitoring, issue 8) also hand every
+// frame that enters the history to a SessionMonitor (server/monitor.h),
+// which scores it in the same continuous batch and sends FrameScores; a
+// half-closed session ends once both its chunk and its scores are out.
+//
 // Output goes to a SessionSink. Sink calls are serialized per session (at
 // most one at a time) and never made while the session's lock is held; no
 // sink call starts after Close() returns... except that one already started
@@ -36,6 +41,7 @@
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "mdf/v1/service.pb.h"
+#include "server/monitor.h"
 #include "server/request_builder.h"
 #include "server/serving_core.h"
 
@@ -45,6 +51,8 @@ class SessionSink {
  public:
   virtual ~SessionSink() = default;
   virtual void OnChunk(mdf::v1::ActionChunk chunk) = 0;
+  // Monitored sessions: the scores of one frame, in frame order.
+  virtual void OnScores(mdf::v1::FrameScores scores) = 0;
   // The session ended (error, idle reap, or the robot closed its side and
   // the last chunk went out). Called at most once, last.
   virtual void OnEnd(absl::Status status) = 0;
@@ -54,8 +62,9 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
  public:
   // Validates `options` against the served model: INVALID_ARGUMENT naming
   // "open.history", "open.horizon", "open.absent_modalities[i]",
-  // "open.sampling.steps"...; UNAVAILABLE without a model. `core` must
-  // outlive the session's work.
+  // "open.sampling.steps", "open.monitoring.*" (server/monitor.h
+  // ResolveMonitoring)...; UNAVAILABLE without a model. `core` must outlive
+  // the session's work.
   static absl::StatusOr<std::shared_ptr<ControlSession>> Open(
       ServingCore* core, const mdf::v1::SessionOptions& options, std::string id,
       std::shared_ptr<SessionSink> sink, absl::Duration default_idle_timeout);
@@ -63,7 +72,8 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
   ~ControlSession();
 
   const std::string& id() const { return id_; }
-  // SessionStarted reply (id, ModelInfo of the pinned version).
+  // SessionStarted reply (id, ModelInfo of the pinned version, monitoring
+  // settings when monitored).
   mdf::v1::SessionStarted started() const;
 
   // Queues a frame received at `arrival`. Cheap; never blocks on the engine.
@@ -95,6 +105,11 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
                  uint64_t skipped);
   // Ends with `status` (sink->OnEnd) unless already closed.
   void End(absl::Status status, const std::string& reason);
+  // After the robot half-closed: ends with OK once no frame waits, no chunk
+  // is in progress and the monitor (if any) has sent its last scores.
+  void EndIfDrained();
+  // The monitor's output, serialized with the other sink calls.
+  void EmitScores(mdf::v1::FrameScores scores);
 
   ServingCore* const core_;
   const std::shared_ptr<const ServedModel> served_;
@@ -109,7 +124,11 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
   double control_period_s_ = 0.1;
   std::string robot_id_;
 
+  std::shared_ptr<SessionMonitor> monitor_;  // Null unless monitored.
+
   std::atomic<bool> closed_{false};
+  // Serializes sink calls (never held with mu_ by the same thread first).
+  absl::Mutex sink_mu_;
   mutable absl::Mutex mu_;
   struct Pending {
     mdf::v1::Frame frame;

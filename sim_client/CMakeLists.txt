@@ -19,6 +19,7 @@ target_include_directories(mdf_bullet64 SYSTEM INTERFACE ${_bt_inc})
 
 mdf_add_library(mdf_sim
   SOURCES world.cc controller.cc camera.cc cell.cc expert.cc dataset.cc render.cc
+          plot.cc score_plot.cc
   DEPS mdf_bullet64 mdf::mdf_common mdf::mdf_pointcloud Eigen3::Eigen
        absl::status absl::statusor nlohmann_json::nlohmann_json
   PRIVATE_DEPS absl::strings ${HDF5_C_LIBRARIES} PNG::PNG)

@@ -4,6 +4,8 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <limits>
+#include <map>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -104,12 +106,357 @@ mdf::v1::Frame ToFrame(const Observation& obs, const Vector6d* last_action,
   return frame;
 }
 
+const char* InjectionKindName(InjectionKind kind) {
+  switch (kind) {
+    case InjectionKind::kPush:
+      return "push";
+    case InjectionKind::kDistractor:
+      return "distractor";
+    case InjectionKind::kNone:
+      break;
+  }
+  return "none";
+}
+
+const char* AlertReactionName(AlertReaction reaction) {
+  switch (reaction) {
+    case AlertReaction::kStop:
+      return "stop";
+    case AlertReaction::kBackOff:
+      return "back_off";
+    case AlertReaction::kContinue:
+      break;
+  }
+  return "continue";
+}
+
+std::string ExpectedModality(InjectionKind kind) {
+  switch (kind) {
+    case InjectionKind::kPush:
+      return "wrench";
+    case InjectionKind::kDistractor:
+      return "pcd_partial";
+    case InjectionKind::kNone:
+      break;
+  }
+  return "";
+}
+
+bool ApplyInjection(const InjectionOptions& injection, uint64_t seed, int step,
+                    Cell& cell) {
+  if (injection.kind == InjectionKind::kNone) return false;
+  // Its own stream: the disturbance does not depend on anything else drawn.
+  std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ull + 0xD15EA5Eull);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  if (injection.kind == InjectionKind::kPush) {
+    const double angle = 2 * M_PI * unit(rng);
+    if (step == injection.step) {
+      cell.world().SetExternalTcpForce(
+          injection.force_n *
+          Eigen::Vector3d(std::cos(angle), std::sin(angle), 0.0));
+      return true;
+    }
+    if (step == injection.step + std::max(1, injection.duration_steps)) {
+      cell.world().SetExternalTcpForce(Eigen::Vector3d::Zero());
+      return true;
+    }
+    return false;
+  }
+  if (step != injection.step) return false;
+  // Between the hole and the camera (which looks from -y, +x): bearing
+  // -90°..0° from the hole, 8-11 cm away, standing on the table.
+  const double bearing = -M_PI / 2 * unit(rng);
+  const double distance = 0.08 + 0.03 * unit(rng);
+  const double yaw = M_PI * unit(rng);
+  Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();
+  const Eigen::Vector3d hole = cell.world().HoleFrame().translation();
+  pose.translation() =
+      Eigen::Vector3d(hole.x() + distance * std::cos(bearing),
+                      hole.y() + distance * std::sin(bearing),
+                      injection.distractor_half_extents.z());
+  pose.linear() = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).matrix();
+  cell.world().AddDistractorBox(injection.distractor_half_extents, pose);
+  return true;
+}
+
 ClosedLoopRunner::ClosedLoopRunner(client::MdfClient* client,
                                    ClosedLoopOptions options,
                                    CellConfig cell_config)
     : client_(client),
       options_(std::move(options)),
       cell_config_(std::move(cell_config)) {}
+
+// The state of one episode: the cell, the stream and what came back.
+class ClosedLoopRunner::Episode {
+ public:
+  Episode(const ClosedLoopOptions& options, const CellConfig& cell_config,
+          uint64_t seed, std::unique_ptr<Cell> cell,
+          std::unique_ptr<client::ControlStream> stream)
+      : options_(options),
+        cell_config_(cell_config),
+        seed_(seed),
+        cell_(std::move(cell)),
+        stream_(std::move(stream)),
+        rng_(seed ^ 0x9E3779B97F4A7C15ull),
+        period_ns_(static_cast<int64_t>(
+            std::llround(1e9 / cell_config.policy_hz))),
+        monitored_(options.session.has_monitoring()) {
+    result_.seed = seed;
+    result_.monitored = monitored_;
+    result_.injection = options.injection.kind;
+  }
+
+  absl::StatusOr<EpisodeResult> Run();
+
+ private:
+  // Observes and sends a frame; returns its frame_seq. `decision` frames ask
+  // for a chunk; the others keep the server's history window complete.
+  absl::StatusOr<uint64_t> SendFrame(bool decision);
+  // Reads until the chunk for `seq` (if `chunk` is non-null) and, on a
+  // monitored session, the scores of `seq` have arrived.
+  absl::Status Await(uint64_t seq, mdf::v1::ActionChunk* chunk);
+  void OnScores(const mdf::v1::FrameScores& scores);
+  // Executes one action after applying the disturbance due at this step.
+  absl::Status Step(const Vector6d& action);
+  // Sends the frame after a step that is not a decision and waits for its
+  // scores when monitored.
+  absl::Status SendIntermediate();
+  // Reacts to an alert raised since the last call; true if the policy's
+  // current chunk must be abandoned.
+  absl::StatusOr<bool> React();
+  void Finish();
+
+  const ClosedLoopOptions& options_;
+  const CellConfig& cell_config_;
+  const uint64_t seed_;
+  std::unique_ptr<Cell> cell_;
+  std::unique_ptr<client::ControlStream> stream_;
+  std::mt19937_64 rng_;
+  const int64_t period_ns_;
+  const bool monitored_;
+  EpisodeResult result_;
+  uint64_t frame_seq_ = 0;
+  bool have_action_ = false;
+  Vector6d last_action_ = Vector6d::Zero();
+  std::map<uint64_t, Clock::time_point> sent_;
+  uint64_t scored_through_ = 0;  // Highest frame_seq with scores received.
+  bool have_scores_ = false;
+  bool alert_pending_ = false;
+  bool reacting_ = false;
+  bool stopped_ = false;
+};
+
+absl::StatusOr<uint64_t> ClosedLoopRunner::Episode::SendFrame(bool decision) {
+  MDF_ASSIGN_OR_RETURN(const Observation obs, cell_->Observe());
+  const uint64_t seq = ++frame_seq_;
+  // Timestamps are simulated time, so observation age is in sim time.
+  const mdf::v1::Frame frame =
+      ToFrame(obs, have_action_ ? &last_action_ : nullptr,
+              static_cast<int64_t>(cell_->step_count()) * period_ns_, seq,
+              options_.corruption, rng_);
+  sent_[seq] = Clock::now();
+  (void)decision;  // Every frame may get a chunk; only decisions are used.
+  if (!stream_->Send(frame)) {
+    const absl::Status closed = stream_->Close();
+    return closed.ok() ? absl::InternalError("stream closed while sending")
+                       : closed;
+  }
+  return seq;
+}
+
+void ClosedLoopRunner::Episode::OnScores(const mdf::v1::FrameScores& scores) {
+  have_scores_ = true;
+  scored_through_ = std::max(scored_through_, scores.frame_seq());
+  result_.frames_unscored += static_cast<int>(scores.frames_unscored());
+  double latency = 0.0;
+  if (auto it = sent_.find(scores.frame_seq()); it != sent_.end()) {
+    latency = Seconds(Clock::now() - it->second);
+  }
+  const int step = static_cast<int>(scores.timestamp_ns() / period_ns_);
+  if (options_.monitor.record_scores) {
+    ScoreRecord r;
+    r.step = step;
+    r.frame_seq = scores.frame_seq();
+    r.window = scores.window_length();
+    r.latency_s = latency;
+    for (const mdf::v1::ModalityScore& s : scores.scores()) {
+      r.modality.push_back(s.modality());
+      r.raw.push_back(s.raw());
+      r.z.push_back(s.has_z_score() ? s.z_score()
+                                    : std::numeric_limits<double>::quiet_NaN());
+    }
+    result_.scores.push_back(std::move(r));
+  }
+  for (const mdf::v1::AnomalyAlert& a : scores.alerts()) {
+    AlertRecord r;
+    r.modality = a.modality();
+    r.raised = a.transition() == mdf::v1::ALERT_TRANSITION_RAISED;
+    r.step = step;
+    r.frame_seq = a.frame_seq();
+    r.onset_step = static_cast<int>(a.onset_timestamp_ns() / period_ns_);
+    r.z_score = a.z_score();
+    r.latency_s = latency;
+    r.before_injection = result_.injection_step < 0 ||
+                         step <= result_.injection_step;
+    result_.alerts.push_back(r);
+    if (r.raised && !reacting_) alert_pending_ = true;
+  }
+}
+
+absl::Status ClosedLoopRunner::Episode::Await(uint64_t seq,
+                                              mdf::v1::ActionChunk* chunk) {
+  bool got_chunk = chunk == nullptr;
+  const int limit = 4 * options_.max_wait_chunks;
+  for (int i = 0; i < limit; ++i) {
+    const bool got_scores = !monitored_ || (have_scores_ && scored_through_ >= seq);
+    if (got_chunk && got_scores) return absl::OkStatus();
+    absl::StatusOr<mdf::v1::ControlResponse> next = stream_->ReadResponse();
+    if (!next.ok()) break;
+    if (next->has_scores()) {
+      OnScores(next->scores());
+    } else if (next->has_chunk()) {
+      ++result_.chunks_received;
+      result_.frames_skipped += next->chunk().frames_skipped();
+      if (chunk != nullptr && next->chunk().observation_frame_seq() == seq) {
+        *chunk = std::move(*next->mutable_chunk());
+        got_chunk = true;
+      }
+    }
+  }
+  const absl::Status closed = stream_->Close();
+  return closed.ok() ? absl::InternalError(absl::StrCat(
+                           "stream ended before the ",
+                           got_chunk ? "scores" : "chunk", " for frame ", seq))
+                     : closed;
+}
+
+absl::Status ClosedLoopRunner::Episode::Step(const Vector6d& action) {
+  if (ApplyInjection(options_.injection, seed_, cell_->step_count(), *cell_) &&
+      result_.injection_step < 0) {
+    result_.injection_step = cell_->step_count();
+  }
+  MDF_RETURN_IF_ERROR(cell_->Step(action));
+  last_action_ = cell_->last_action();  // as executed (clipped)
+  have_action_ = true;
+  return absl::OkStatus();
+}
+
+absl::Status ClosedLoopRunner::Episode::SendIntermediate() {
+  MDF_ASSIGN_OR_RETURN(const uint64_t seq, SendFrame(/*decision=*/false));
+  if (monitored_) MDF_RETURN_IF_ERROR(Await(seq, nullptr));
+  return absl::OkStatus();
+}
+
+absl::StatusOr<bool> ClosedLoopRunner::Episode::React() {
+  if (!alert_pending_) return false;
+  alert_pending_ = false;
+  switch (options_.monitor.on_alert) {
+    case AlertReaction::kContinue:
+      return false;
+    case AlertReaction::kStop:
+      stopped_ = true;
+      result_.reaction = "stopped";
+      result_.reaction_step = cell_->step_count();
+      return true;
+    case AlertReaction::kBackOff: {
+      const bool first = result_.reaction.empty();
+      if (first) {
+        result_.reaction = "backed_off";
+        result_.reaction_step = cell_->step_count();
+      }
+      const double z0 = cell_->world().TcpPose().translation().z();
+      // Straight up, one max-size step per period; the frames keep the
+      // window complete and are scored, but alerts do not re-trigger.
+      reacting_ = true;
+      Vector6d up = Vector6d::Zero();
+      up[2] = cell_config_.max_dpos;
+      const int n = options_.monitor.back_off_steps;
+      for (int i = 0; i < n && !cell_->done(); ++i) {
+        MDF_RETURN_IF_ERROR(Step(up));
+        // The last retreat step's frame is the next decision frame.
+        if (i + 1 < n && !cell_->done()) {
+          MDF_RETURN_IF_ERROR(SendIntermediate());
+        }
+      }
+      reacting_ = false;
+      alert_pending_ = false;
+      if (first) {
+        result_.back_off_rise_m =
+            cell_->world().TcpPose().translation().z() - z0;
+      }
+      return true;
+    }
+  }
+  return false;
+}
+
+absl::StatusOr<EpisodeResult> ClosedLoopRunner::Episode::Run() {
+  const auto wall_start = Clock::now();
+  while (!cell_->done() && !stopped_) {
+    const auto sent = Clock::now();
+    MDF_ASSIGN_OR_RETURN(const uint64_t decision_seq,
+                         SendFrame(/*decision=*/true));
+    mdf::v1::ActionChunk chunk;
+    // Chunks for earlier (intermediate) frames may still arrive first.
+    MDF_RETURN_IF_ERROR(Await(decision_seq, &chunk));
+    result_.chunk_latency_s.push_back(Seconds(Clock::now() - sent));
+    result_.model_name = chunk.model().name();
+    result_.model_version = chunk.model().version();
+    MDF_ASSIGN_OR_RETURN(bool abandon, React());
+    if (abandon) continue;
+
+    const int n =
+        std::min<int>(options_.execute_actions, chunk.actions_size());
+    for (int i = 0; i < n && !cell_->done(); ++i) {
+      const auto& values = chunk.actions(i).values();
+      if (values.size() != 6) {
+        return absl::InternalError(absl::StrCat(
+            "chunk action has ", values.size(), " values, expected 6"));
+      }
+      Vector6d action;
+      for (int k = 0; k < 6; ++k) action[k] = values[k];
+      MDF_RETURN_IF_ERROR(Step(action));
+      if (i + 1 < n && !cell_->done()) {
+        MDF_RETURN_IF_ERROR(SendIntermediate());
+        MDF_ASSIGN_OR_RETURN(abandon, React());
+        if (abandon) break;
+      }
+    }
+  }
+  stream_->Cancel();  // Ends the session now; the server reaps it.
+  result_.success = cell_->success();
+  result_.steps = cell_->step_count();
+  result_.sim_seconds = cell_->step_count() / cell_config_.policy_hz;
+  result_.wall_seconds = Seconds(Clock::now() - wall_start);
+  Finish();
+  return std::move(result_);
+}
+
+void ClosedLoopRunner::Episode::Finish() {
+  const int inj = result_.injection_step;
+  double best_z = 0.0;
+  for (const AlertRecord& a : result_.alerts) {
+    if (!a.raised) continue;
+    if (a.before_injection) {
+      ++result_.false_alerts;
+    } else if (a.step - inj <= options_.monitor.detect_window_steps) {
+      if (!result_.detected) {
+        result_.detected = true;
+        best_z = a.z_score;
+        result_.detection_modality = a.modality;
+        result_.detection_delay_steps = a.step - inj;
+        result_.detection_delay_s =
+            result_.detection_delay_steps / cell_config_.policy_hz;
+      } else if (a.step - inj == result_.detection_delay_steps &&
+                 a.z_score > best_z) {
+        best_z = a.z_score;  // Same frame: the most anomalous modality.
+        result_.detection_modality = a.modality;
+      }
+    } else {
+      ++result_.late_alerts;
+    }
+  }
+}
 
 absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   if (options_.execute_actions < 1) {
@@ -119,83 +466,9 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   MDF_RETURN_IF_ERROR(cell->Reset(seed));
   MDF_ASSIGN_OR_RETURN(std::unique_ptr<client::ControlStream> stream,
                        client_->OpenControlStream(options_.session));
-
-  EpisodeResult result;
-  result.seed = seed;
-  std::mt19937_64 rng(seed ^ 0x9E3779B97F4A7C15ull);
-  const auto wall_start = Clock::now();
-  const int64_t period_ns =
-      static_cast<int64_t>(std::llround(1e9 / cell_config_.policy_hz));
-  uint64_t frame_seq = 0;
-  bool have_action = false;
-  Vector6d last_action = Vector6d::Zero();
-
-  while (!cell->done()) {
-    MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
-    const uint64_t decision_seq = ++frame_seq;
-    // Timestamps are simulated time, so observation age is in sim time.
-    const mdf::v1::Frame frame =
-        ToFrame(obs, have_action ? &last_action : nullptr,
-                static_cast<int64_t>(cell->step_count()) * period_ns,
-                decision_seq, options_.corruption, rng);
-    const auto sent = Clock::now();
-    if (!stream->Send(frame)) break;
-
-    // Chunks for earlier (intermediate) frames may still arrive first.
-    mdf::v1::ActionChunk chunk;
-    bool got = false;
-    for (int i = 0; i < options_.max_wait_chunks; ++i) {
-      absl::StatusOr<mdf::v1::ActionChunk> next = stream->Read();
-      if (!next.ok()) break;
-      ++result.chunks_received;
-      result.frames_skipped += next->frames_skipped();
-      if (next->observation_frame_seq() == decision_seq) {
-        chunk = *std::move(next);
-        got = true;
-        break;
-      }
-    }
-    if (!got) {
-      const absl::Status closed = stream->Close();
-      return closed.ok() ? absl::InternalError(absl::StrCat(
-                               "stream ended before the chunk for frame ",
-                               decision_seq))
-                         : closed;
-    }
-    result.chunk_latency_s.push_back(Seconds(Clock::now() - sent));
-    result.model_name = chunk.model().name();
-    result.model_version = chunk.model().version();
-
-    const int n = std::min<int>(options_.execute_actions, chunk.actions_size());
-    for (int i = 0; i < n && !cell->done(); ++i) {
-      const auto& values = chunk.actions(i).values();
-      if (values.size() != 6) {
-        return absl::InternalError(absl::StrCat(
-            "chunk action has ", values.size(), " values, expected 6"));
-      }
-      Vector6d action;
-      for (int k = 0; k < 6; ++k) action[k] = values[k];
-      MDF_RETURN_IF_ERROR(cell->Step(action));
-      last_action = cell->last_action();  // as executed (clipped)
-      have_action = true;
-      if (i + 1 < n && !cell->done()) {
-        // Intermediate frame: keeps the server's history window complete.
-        MDF_ASSIGN_OR_RETURN(const Observation mid, cell->Observe());
-        if (!stream->Send(
-                ToFrame(mid, &last_action,
-                        static_cast<int64_t>(cell->step_count()) * period_ns,
-                        ++frame_seq, options_.corruption, rng))) {
-          break;
-        }
-      }
-    }
-  }
-  stream->Cancel();  // Ends the session now; the server reaps it.
-  result.success = cell->success();
-  result.steps = cell->step_count();
-  result.sim_seconds = cell->step_count() / cell_config_.policy_hz;
-  result.wall_seconds = Seconds(Clock::now() - wall_start);
-  return result;
+  Episode episode(options_, cell_config_, seed, std::move(cell),
+                  std::move(stream));
+  return episode.Run();
 }
 
 Summary Summarize(const std::vector<EpisodeResult>& results) {
@@ -228,12 +501,100 @@ Summary Summarize(const std::vector<EpisodeResult>& results) {
   s.latency_p50_s = Percentile(latencies, 0.50);
   s.latency_p99_s = Percentile(latencies, 0.99);
   s.latency_max_s = Percentile(latencies, 1.0);
+
+  std::vector<double> delays, delays_s, score_latencies;
+  for (const EpisodeResult& r : results) {
+    if (!r.monitored) continue;
+    ++s.monitored;
+    s.false_alerts += r.false_alerts;
+    for (const AlertRecord& a : r.alerts) {
+      if (a.raised) ++s.alerts_by_modality[a.modality];
+    }
+    for (const ScoreRecord& sc : r.scores) {
+      score_latencies.push_back(sc.latency_s);
+    }
+    if (r.injection == InjectionKind::kNone || r.injection_step < 0) continue;
+    ++s.injected;
+    if (!r.detected) continue;
+    ++s.detected;
+    ++s.detections_by_modality[r.detection_modality];
+    if (r.detection_modality == ExpectedModality(r.injection)) ++s.attributed;
+    delays.push_back(r.detection_delay_steps);
+    delays_s.push_back(r.detection_delay_s);
+  }
+  if (s.injected > 0) s.detection_rate = double(s.detected) / s.injected;
+  if (s.detected > 0) s.attribution_accuracy = double(s.attributed) / s.detected;
+  if (s.monitored > 0) {
+    s.false_alerts_per_episode = double(s.false_alerts) / s.monitored;
+  }
+  s.median_delay_steps = Percentile(delays, 0.5);
+  s.median_delay_s = Percentile(delays_s, 0.5);
+  s.score_latency_p50_s = Percentile(score_latencies, 0.5);
+  s.score_latency_p99_s = Percentile(score_latencies, 0.99);
   return s;
 }
 
-nlohmann::json ReportJson(const ClosedLoopOptions& options,
-                          const std::vector<EpisodeResult>& results,
-                          const Summary& summary) {
+namespace {
+
+nlohmann::json MonitoringJson(const EpisodeResult& r, bool with_scores) {
+  nlohmann::json alerts = nlohmann::json::array();
+  for (const AlertRecord& a : r.alerts) {
+    alerts.push_back({{"modality", a.modality},
+                      {"transition", a.raised ? "raised" : "cleared"},
+                      {"step", a.step},
+                      {"frame_seq", a.frame_seq},
+                      {"onset_step", a.onset_step},
+                      {"z_score", a.z_score},
+                      {"latency_s", a.latency_s},
+                      {"before_injection", a.before_injection},
+                      {"steps_after_injection",
+                       r.injection_step >= 0
+                           ? nlohmann::json(a.step - r.injection_step)
+                           : nlohmann::json(nullptr)}});
+  }
+  nlohmann::json j = {
+      {"injection", InjectionKindName(r.injection)},
+      {"injection_step",
+       r.injection_step >= 0 ? nlohmann::json(r.injection_step)
+                             : nlohmann::json(nullptr)},
+      {"alerts", alerts},
+      {"detected", r.detected},
+      {"detection_modality", r.detection_modality},
+      {"detection_delay_steps", r.detection_delay_steps},
+      {"detection_delay_s", r.detection_delay_s},
+      {"false_alerts", r.false_alerts},
+      {"late_alerts", r.late_alerts},
+      {"frames_scored", r.scores.size()},
+      {"frames_unscored", r.frames_unscored},
+      {"reaction", r.reaction},
+      {"reaction_step", r.reaction_step},
+      {"back_off_rise_m", r.back_off_rise_m}};
+  if (with_scores) {
+    nlohmann::json scores = nlohmann::json::array();
+    auto finite = [](double v) {
+      return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);
+    };
+    for (const ScoreRecord& sc : r.scores) {
+      nlohmann::json z = nlohmann::json::object(), raw = z;
+      for (size_t i = 0; i < sc.modality.size(); ++i) {
+        z[sc.modality[i]] = finite(sc.z[i]);
+        raw[sc.modality[i]] = finite(sc.raw[i]);
+      }
+      scores.push_back({{"step", sc.step},
+                        {"frame_seq", sc.frame_seq},
+                        {"window", sc.window},
+                        {"latency_s", sc.latency_s},
+                        {"z", z},
+                        {"raw", raw}});
+    }
+    j["scores"] = std::move(scores);
+  }
+  return j;
+}
+
+nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
+                              const std::vector<EpisodeResult>& results,
+                              const Summary& summary) {
   nlohmann::json episodes = nlohmann::json::array();
   for (const EpisodeResult& r : results) {
     episodes.push_back({{"seed", r.seed},
@@ -248,6 +609,10 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
                         {"chunk_latency_s", r.chunk_latency_s},
                         {"model", r.model_name},
                         {"model_version", r.model_version}});
+    if (r.monitored) {
+      episodes.back()["monitoring"] =
+          MonitoringJson(r, options.monitor.record_scores);
+    }
   }
   const auto& so = options.session;
   std::vector<std::string> absent(so.absent_modalities().begin(),
@@ -272,6 +637,56 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
             {"chunk_latency_p99_s", summary.latency_p99_s},
             {"chunk_latency_max_s", summary.latency_max_s}}},
           {"episodes", episodes}};
+}
+
+}  // namespace
+
+nlohmann::json ReportJson(const ClosedLoopOptions& options,
+                          const std::vector<EpisodeResult>& results,
+                          const Summary& summary) {
+  nlohmann::json report = BaseReportJson(options, results, summary);
+  const auto& so = options.session;
+  if (so.has_monitoring()) {
+    const mdf::v1::MonitoringOptions& mo = so.monitoring();
+    const InjectionOptions& inj = options.injection;
+    report["options"]["monitoring"] = {
+        {"modalities", std::vector<std::string>(mo.modalities().begin(),
+                                                mo.modalities().end())},
+        {"alert_threshold", mo.has_alert_threshold()
+                                ? nlohmann::json(mo.alert_threshold())
+                                : nlohmann::json(nullptr)},
+        {"clear_threshold", mo.has_clear_threshold()
+                                ? nlohmann::json(mo.clear_threshold())
+                                : nlohmann::json(nullptr)},
+        {"raise_frames", mo.raise_frames()},
+        {"clear_frames", mo.clear_frames()},
+        {"on_alert", AlertReactionName(options.monitor.on_alert)},
+        {"back_off_steps", options.monitor.back_off_steps},
+        {"detect_window_steps", options.monitor.detect_window_steps},
+        {"injection", InjectionKindName(inj.kind)},
+        {"inject_step", inj.step},
+        {"inject_force_n", inj.force_n},
+        {"inject_duration_steps", inj.duration_steps},
+        {"expected_modality", ExpectedModality(inj.kind)}};
+    nlohmann::json by_modality = summary.detections_by_modality;
+    nlohmann::json alerts_by = summary.alerts_by_modality;
+    report["summary"]["monitoring"] = {
+        {"episodes", summary.monitored},
+        {"injected", summary.injected},
+        {"detected", summary.detected},
+        {"detection_rate", summary.detection_rate},
+        {"attributed", summary.attributed},
+        {"attribution_accuracy", summary.attribution_accuracy},
+        {"false_alerts", summary.false_alerts},
+        {"false_alerts_per_episode", summary.false_alerts_per_episode},
+        {"median_delay_steps", summary.median_delay_steps},
+        {"median_delay_s", summary.median_delay_s},
+        {"score_latency_p50_s", summary.score_latency_p50_s},
+        {"score_latency_p99_s", summary.score_latency_p99_s},
+        {"detections_by_modality", by_modality},
+        {"alerts_by_modality", alerts_by}};
+  }
+  return report;
 }
 
 }  // namespace mdf::sim

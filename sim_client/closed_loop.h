@@ -10,11 +10,21 @@
 // (as in most simulated evaluations), so latency affects wall time, not the
 // task; it is measured and reported.
 //
+// Live anomaly monitoring (issue 8). With options.session.monitoring set the
+// server scores every frame; the runner then waits for each frame's
+// FrameScores before stepping on (the simulation is paused while the model
+// scores, as it is while it samples), so an alert raised by frame t is acted
+// on before control step t runs: within one control period. A disturbance
+// (InjectionOptions) starts at a chosen control step, and the reaction to a
+// raised alert (AlertReaction) is stop, back off, or continue. The report
+// lists the alerts with their delay from the injection.
+//
 // Thread-safety: a ClosedLoopRunner is used by one thread.
 #ifndef MDF_SIM_CLIENT_CLOSED_LOOP_H_
 #define MDF_SIM_CLIENT_CLOSED_LOOP_H_
 
 #include <cstdint>
+#include <map>
 #include <random>
 #include <string>
 #include <vector>
@@ -42,11 +52,86 @@ struct CloudCorruption {
   double dropout = 0.0;
 };
 
+// A disturbance injected during an episode (issue 8 item 3).
+enum class InjectionKind { kNone, kPush, kDistractor };
+
+// "none" / "push" / "distractor".
+const char* InjectionKindName(InjectionKind kind);
+
+struct InjectionOptions {
+  InjectionKind kind = InjectionKind::kNone;
+  // Control step at which the disturbance starts acting: it is applied
+  // before the action of step `step` is executed, so frame step+1 is the
+  // first observation that can show it.
+  int step = 20;
+  // Push: horizontal external force on the TCP (N, world frame), direction
+  // uniform in [0, 2π) from the episode seed, for `duration_steps` control
+  // periods.
+  double force_n = 20.0;
+  int duration_steps = 10;
+  // Distractor: a static box (half extents in m) standing on the table next
+  // to the hole, on the camera's side, 8-11 cm away (position from the
+  // episode seed); visible to the camera, touches nothing, stays until the
+  // episode ends.
+  Eigen::Vector3d distractor_half_extents{0.025, 0.025, 0.04};
+};
+
+// What the robot does when an alert is raised.
+enum class AlertReaction {
+  kContinue,  // Log it and keep executing the policy.
+  kStop,      // Halt: the episode ends at once.
+  kBackOff,   // Retreat straight up for back_off_steps, then resume.
+};
+
+// "continue" / "stop" / "back_off".
+const char* AlertReactionName(AlertReaction reaction);
+
+struct MonitorClientOptions {
+  AlertReaction on_alert = AlertReaction::kContinue;
+  int back_off_steps = 5;  // Retreat length in control steps (max_dpos each).
+  // An alert raised within this many control steps after the injection
+  // counts as its detection; earlier ones (and any in a nominal episode) are
+  // false alerts.
+  int detect_window_steps = 30;
+  bool record_scores = true;  // Per-frame scores in the report.
+};
+
 struct ClosedLoopOptions {
-  mdf::v1::SessionOptions session;  // history, horizon, mode, sampling, absent
+  // history, horizon, mode, sampling, absent, monitoring (set = monitored).
+  mdf::v1::SessionOptions session;
   int execute_actions = 4;          // actions executed per chunk, >= 1
   CloudCorruption corruption;
   int max_wait_chunks = 64;  // chunks read while waiting for the decision one
+  InjectionOptions injection;
+  MonitorClientOptions monitor;
+};
+
+// Applies the disturbance due at control step `step` (call before executing
+// that step's action): starts or ends the push, adds the distractor.
+// Deterministic in `seed`. Returns whether something changed.
+bool ApplyInjection(const InjectionOptions& injection, uint64_t seed, int step,
+                    Cell& cell);
+
+// One alert transition as the robot received it.
+struct AlertRecord {
+  std::string modality;
+  bool raised = false;      // false = cleared
+  int step = 0;             // control step of the frame that completed it
+  uint64_t frame_seq = 0;
+  int onset_step = 0;       // first frame of the run that caused it
+  double z_score = 0.0;
+  double latency_s = 0.0;   // wall: that frame sent → its scores received
+  bool before_injection = false;  // frame observed before the disturbance
+};
+
+// One scored frame.
+struct ScoreRecord {
+  int step = 0;
+  uint64_t frame_seq = 0;
+  int window = 0;
+  double latency_s = 0.0;  // wall: frame sent → scores received
+  std::vector<std::string> modality;
+  std::vector<double> raw, z;  // z NaN when uncalibrated
 };
 
 struct EpisodeResult {
@@ -60,6 +145,25 @@ struct EpisodeResult {
   uint64_t frames_skipped = 0;  // server-side, from the chunks
   int64_t model_version = 0;
   std::string model_name;
+
+  // Monitoring (empty / defaults when the session is not monitored).
+  bool monitored = false;
+  InjectionKind injection = InjectionKind::kNone;
+  int injection_step = -1;  // -1: the episode ended before it
+  std::vector<AlertRecord> alerts;
+  std::vector<ScoreRecord> scores;
+  int frames_unscored = 0;
+  // First alert raised in (injection_step, injection_step + window]; when
+  // several modalities raise at that frame, the one with the highest z.
+  bool detected = false;
+  std::string detection_modality;
+  int detection_delay_steps = -1;  // alert frame step - injection_step (>= 1)
+  double detection_delay_s = 0.0;  // the same in simulated seconds
+  int false_alerts = 0;            // raised before the injection / nominal
+  int late_alerts = 0;             // raised after the detection window
+  std::string reaction;            // "stopped", "backed_off" or ""
+  int reaction_step = -1;
+  double back_off_rise_m = 0.0;  // TCP height gained by the first back-off
 };
 
 struct Summary {
@@ -69,7 +173,27 @@ struct Summary {
   double ci95_low = 0.0, ci95_high = 0.0;  // Wilson score interval
   double mean_insertion_s = 0.0;           // over successful episodes
   double latency_p50_s = 0.0, latency_p99_s = 0.0, latency_max_s = 0.0;
+
+  // Monitoring (issue 8 item 5), over monitored episodes.
+  int monitored = 0;
+  int injected = 0;  // episodes in which the disturbance happened
+  int detected = 0;
+  double detection_rate = 0.0;  // detected / injected
+  // Detections whose modality is the expected one (push → wrench,
+  // distractor → pcd_partial), over detected episodes.
+  int attributed = 0;
+  double attribution_accuracy = 0.0;
+  int false_alerts = 0;
+  double false_alerts_per_episode = 0.0;
+  double median_delay_steps = 0.0;  // over detected episodes
+  double median_delay_s = 0.0;
+  double score_latency_p50_s = 0.0, score_latency_p99_s = 0.0;
+  std::map<std::string, int> detections_by_modality;
+  std::map<std::string, int> alerts_by_modality;  // every raised alert
 };
+
+// The modality a disturbance should be attributed to ("" for none).
+std::string ExpectedModality(InjectionKind kind);
 
 // Converts a cell observation into the wire frame. `last_action` is the
 // action executed in the control period that ended at this observation
@@ -89,6 +213,7 @@ class ClosedLoopRunner {
   absl::StatusOr<EpisodeResult> RunEpisode(uint64_t seed);
 
  private:
+  class Episode;
   client::MdfClient* client_;
   ClosedLoopOptions options_;
   CellConfig cell_config_;

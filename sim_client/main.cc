@@ -4,11 +4,14 @@
 //                   [--seed 0] [--clearance 0.0005]
 //   mdf_sim render  --seed 0 --out DIR [--episode]
 //   mdf_sim bench   [--episodes 3] [--seed 0]
+//   mdf_sim plot-scores --report r.json [--episode_index 0] [--raw]
+//                       --out scores.png
 #include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <map>
 #include <mutex>
 #include <string>
@@ -26,6 +29,7 @@
 #include "sim_client/dataset.h"
 #include "sim_client/expert.h"
 #include "sim_client/render.h"
+#include "sim_client/score_plot.h"
 
 ABSL_FLAG(int, episodes, 20, "episodes to run (collect, bench)");
 ABSL_FLAG(int, workers, 2, "collector threads, one Cell each");
@@ -35,6 +39,12 @@ ABSL_FLAG(uint64_t, seed, 0, "first episode seed (episode i uses seed + i)");
 ABSL_FLAG(double, clearance, 0.0005, "diametral hole clearance (m)");
 ABSL_FLAG(double, valid_fraction, 0.1, "share of demos in /mask/valid");
 ABSL_FLAG(bool, episode, false, "render: export every step of an episode");
+ABSL_FLAG(std::string, report, "",
+          "plot-scores: mdf_sim_client --monitor report (JSON)");
+ABSL_FLAG(int, episode_index, 0, "plot-scores: episode of the report");
+ABSL_FLAG(bool, raw, false,
+          "plot-scores: log10 raw anomaly KL instead of z-scores");
+ABSL_FLAG(std::string, title, "", "plot-scores: plot title (empty = auto)");
 ABSL_FLAG(std::string, log_level, "info", "spdlog level");
 
 namespace mdf::sim {
@@ -237,11 +247,34 @@ absl::Status Bench() {
 }
 
 }  // namespace
+absl::Status PlotScores() {
+  const std::string path = absl::GetFlag(FLAGS_report);
+  const std::string out = absl::GetFlag(FLAGS_out);
+  if (path.empty() || out.empty()) {
+    return absl::InvalidArgumentError("plot-scores needs --report and --out");
+  }
+  std::ifstream in(path);
+  if (!in) return absl::NotFoundError(absl::StrCat("cannot read ", path));
+  const nlohmann::json report = nlohmann::json::parse(in, nullptr, false);
+  if (report.is_discarded()) {
+    return absl::InvalidArgumentError(absl::StrCat(path, " is not JSON"));
+  }
+  ScorePlotOptions o;
+  o.episode = absl::GetFlag(FLAGS_episode_index);
+  o.raw = absl::GetFlag(FLAGS_raw);
+  o.title = absl::GetFlag(FLAGS_title);
+  MDF_ASSIGN_OR_RETURN(const PlotSpec spec, EpisodeScorePlot(report, o));
+  MDF_RETURN_IF_ERROR(WritePng(out, RenderLinePlot(spec)));
+  spdlog::info("wrote {} ({} series)", out, spec.series.size());
+  return absl::OkStatus();
+}
+
 }  // namespace mdf::sim
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
-      "mdf_sim collect|render|bench [flags]; see sim_client/main.cc");
+      "mdf_sim collect|render|bench|plot-scores [flags]; see "
+      "sim_client/main.cc");
   // Accept the documented "--keep-failures" spelling (absl flags use _).
   std::vector<std::string> args(argv, argv + argc);
   for (auto& a : args) {
@@ -268,8 +301,11 @@ int main(int argc, char** argv) {
     status = mdf::sim::Render();
   } else if (cmd == "bench") {
     status = mdf::sim::Bench();
+  } else if (cmd == "plot-scores") {
+    status = mdf::sim::PlotScores();
   } else {
-    std::fprintf(stderr, "usage: mdf_sim collect|render|bench [flags]\n");
+    std::fprintf(stderr,
+                 "usage: mdf_sim collect|render|bench|plot-scores [flags]\n");
     return 2;
   }
   if (!status.ok()) {

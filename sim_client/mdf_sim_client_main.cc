@@ -3,14 +3,18 @@
 //
 //   mdf_sim_client --server=127.0.0.1:50051 --episodes=10 --seed=1000
 //                  --report=report.json
+//   # live anomaly monitoring with a push at step 20, stop on alert:
+//   mdf_sim_client --monitor --inject=push --inject_step=20 --on_alert=stop
 #include <cstdio>
 #include <fstream>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/time.h"
 #include "client/mdf_client.h"
@@ -39,6 +43,39 @@ ABSL_FLAG(double, pcd_translate_m, 0.0,
 ABSL_FLAG(double, pcd_jitter_m, 0.0, "per-point Gaussian noise std (m)");
 ABSL_FLAG(double, pcd_dropout, 0.0, "fraction of points dropped (0..1)");
 ABSL_FLAG(double, timeout_s, 10.0, "per-call deadline (s)");
+// Live anomaly monitoring (issue 8).
+ABSL_FLAG(bool, monitor, false,
+          "turn on live anomaly monitoring (SessionOptions.monitoring): the "
+          "server scores every frame; alerts per modality");
+ABSL_FLAG(std::string, monitor_modalities, "",
+          "comma-separated modalities to score (empty = all but the action)");
+ABSL_FLAG(std::optional<double>, alert_threshold, std::nullopt,
+          "z-score that raises an alert (unset = server default 5)");
+ABSL_FLAG(std::optional<double>, clear_threshold, std::nullopt,
+          "z-score below which an alert clears (unset = server default)");
+ABSL_FLAG(int, raise_frames, 0,
+          "consecutive anomalous frames to raise an alert (0 = default 1)");
+ABSL_FLAG(int, clear_frames, 0,
+          "consecutive nominal frames to clear an alert (0 = default 3)");
+ABSL_FLAG(std::optional<uint64_t>, monitor_seed, std::nullopt,
+          "seed of the scoring noise (unset = server-chosen)");
+ABSL_FLAG(std::string, inject, "none",
+          "disturbance: none | push (external force on the end effector) | "
+          "distractor (an extra box in the camera view)");
+ABSL_FLAG(int, inject_step, 20,
+          "control step at which the disturbance starts (acts during that "
+          "step: frame inject_step+1 is the first to show it)");
+ABSL_FLAG(double, inject_force_n, 20.0, "push: horizontal force (N)");
+ABSL_FLAG(int, inject_duration_steps, 10,
+          "push: duration in control steps (the distractor stays)");
+ABSL_FLAG(std::string, on_alert, "continue",
+          "reaction to a raised alert: stop | back_off | continue");
+ABSL_FLAG(int, back_off_steps, 5, "back_off: steps retreating straight up");
+ABSL_FLAG(int, detect_window_steps, 30,
+          "an alert within this many steps after the injection is its "
+          "detection; earlier ones are false alerts");
+ABSL_FLAG(bool, record_scores, true,
+          "keep every frame's scores in the report (for plots)");
 ABSL_FLAG(std::string, report, "", "write a JSON report here");
 ABSL_FLAG(std::string, log_level, "info", "spdlog level");
 
@@ -90,6 +127,51 @@ int main(int argc, char** argv) {
   options.corruption.jitter_m = absl::GetFlag(FLAGS_pcd_jitter_m);
   options.corruption.dropout = absl::GetFlag(FLAGS_pcd_dropout);
 
+  if (absl::GetFlag(FLAGS_monitor)) {
+    mdf::v1::MonitoringOptions* m = session.mutable_monitoring();
+    for (absl::string_view name :
+         absl::StrSplit(absl::GetFlag(FLAGS_monitor_modalities), ',',
+                        absl::SkipEmpty())) {
+      m->add_modalities(std::string(name));
+    }
+    if (auto v = absl::GetFlag(FLAGS_alert_threshold)) {
+      m->set_alert_threshold(*v);
+    }
+    if (auto v = absl::GetFlag(FLAGS_clear_threshold)) {
+      m->set_clear_threshold(*v);
+    }
+    m->set_raise_frames(absl::GetFlag(FLAGS_raise_frames));
+    m->set_clear_frames(absl::GetFlag(FLAGS_clear_frames));
+    if (auto v = absl::GetFlag(FLAGS_monitor_seed)) m->set_seed(*v);
+  }
+  const std::string inject = absl::GetFlag(FLAGS_inject);
+  if (inject == "push") {
+    options.injection.kind = mdf::sim::InjectionKind::kPush;
+  } else if (inject == "distractor") {
+    options.injection.kind = mdf::sim::InjectionKind::kDistractor;
+  } else if (inject != "none") {
+    spdlog::error("--inject must be none, push or distractor, got '{}'",
+                  inject);
+    return 2;
+  }
+  options.injection.step = absl::GetFlag(FLAGS_inject_step);
+  options.injection.force_n = absl::GetFlag(FLAGS_inject_force_n);
+  options.injection.duration_steps = absl::GetFlag(FLAGS_inject_duration_steps);
+  const std::string on_alert = absl::GetFlag(FLAGS_on_alert);
+  if (on_alert == "stop") {
+    options.monitor.on_alert = mdf::sim::AlertReaction::kStop;
+  } else if (on_alert == "back_off") {
+    options.monitor.on_alert = mdf::sim::AlertReaction::kBackOff;
+  } else if (on_alert != "continue") {
+    spdlog::error("--on_alert must be stop, back_off or continue, got '{}'",
+                  on_alert);
+    return 2;
+  }
+  options.monitor.back_off_steps = absl::GetFlag(FLAGS_back_off_steps);
+  options.monitor.detect_window_steps =
+      absl::GetFlag(FLAGS_detect_window_steps);
+  options.monitor.record_scores = absl::GetFlag(FLAGS_record_scores);
+
   mdf::sim::ClosedLoopRunner runner(client->get(), options);
   std::vector<mdf::sim::EpisodeResult> results;
   const int episodes = absl::GetFlag(FLAGS_episodes);
@@ -108,6 +190,30 @@ int main(int argc, char** argv) {
         r->success ? "SUCCESS" : "fail", r->sim_seconds, r->chunks_received,
         1e3 * s.latency_p50_s, 1e3 * s.latency_p99_s, r->model_name.c_str(),
         static_cast<long long>(r->model_version));
+    if (r->monitored) {
+      std::string alerts;
+      for (const mdf::sim::AlertRecord& a : r->alerts) {
+        if (!a.raised) continue;
+        alerts += absl::StrCat(alerts.empty() ? "" : ", ", a.modality, "@",
+                               a.step);
+      }
+      std::printf(
+          "    monitor: %s at step %d; alerts [%s]; %s%s%s\n",
+          mdf::sim::InjectionKindName(r->injection), r->injection_step,
+          alerts.c_str(),
+          r->detected
+              ? absl::StrCat("detected by ", r->detection_modality, " after ",
+                             r->detection_delay_steps, " steps")
+                    .c_str()
+              : "not detected",
+          r->false_alerts > 0
+              ? absl::StrCat(", ", r->false_alerts, " false").c_str()
+              : "",
+          r->reaction.empty() ? ""
+                              : absl::StrCat(", ", r->reaction, " at step ",
+                                             r->reaction_step)
+                                    .c_str());
+    }
     std::fflush(stdout);
     results.push_back(*std::move(r));
   }
@@ -118,6 +224,18 @@ int main(int argc, char** argv) {
       summary.successes, summary.episodes, 100 * summary.success_rate,
       100 * summary.ci95_low, 100 * summary.ci95_high, summary.mean_insertion_s,
       1e3 * summary.latency_p50_s, 1e3 * summary.latency_p99_s);
+  if (summary.monitored > 0) {
+    std::printf(
+        "monitoring: detected %d/%d injected (%.1f%%), attributed %d/%d "
+        "(%.1f%%), false alerts %d (%.2f per episode), median delay %.1f "
+        "steps (%.2f s), scoring latency p50 %.1f ms p99 %.1f ms\n",
+        summary.detected, summary.injected, 100 * summary.detection_rate,
+        summary.attributed, summary.detected,
+        100 * summary.attribution_accuracy, summary.false_alerts,
+        summary.false_alerts_per_episode, summary.median_delay_steps,
+        summary.median_delay_s, 1e3 * summary.score_latency_p50_s,
+        1e3 * summary.score_latency_p99_s);
+  }
   if (const std::string path = absl::GetFlag(FLAGS_report); !path.empty()) {
     std::ofstream out(path);
     out << mdf::sim::ReportJson(options, results, summary).dump(2) << "\n";

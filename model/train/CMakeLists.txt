@@ -4,7 +4,8 @@
 #   mdf_train_data  HDF5 dataset reader/writer + synthetic generator (no torch)
 #   mdf_train       torch modules, DDIM/anomaly in torch, import/export,
 #                   trainer, torch forward for the benchmark
-#   mdf_train_cli   the `mdf_train` executable (synth | ae | mdf)
+#   mdf_calibrate   monitor-score calibration from demos (no torch)
+#   mdf_train_cli   the `mdf_train` executable (synth | ae | mdf | calibrate)
 find_package(HDF5 COMPONENTS C QUIET)
 if(NOT HDF5_FOUND)
   message(WARNING "model/train: libhdf5 not found (apt libhdf5-dev); "
@@ -20,6 +21,12 @@ mdf_add_library(mdf_train_data
 target_include_directories(mdf_train_data SYSTEM PRIVATE ${HDF5_INCLUDE_DIRS})
 target_compile_definitions(mdf_train_data PRIVATE ${HDF5_DEFINITIONS})
 
+# `mdf_train calibrate`: HDF5 + the Eigen engine, no torch.
+mdf_add_library(mdf_calibrate
+  SOURCES calibrate.cc
+  DEPS mdf_model mdf_train_data mdf_common absl::status absl::statusor
+       absl::strings)
+
 # Translation units that include torch take ~30 s each: keep them few.
 mdf_add_library(mdf_train
   SOURCES torch_modules.cc trainer.cc golden.cc torch_forward.cc
@@ -28,6 +35,6 @@ mdf_add_library(mdf_train
 
 mdf_add_executable(mdf_train_cli
   SOURCES mdf_train_main.cc
-  DEPS mdf_train mdf_train_data mdf_common absl::flags absl::flags_parse
+  DEPS mdf_train mdf_calibrate mdf_train_data mdf_common absl::flags absl::flags_parse
        absl::flags_usage absl::strings)
 set_target_properties(mdf_train_cli PROPERTIES OUTPUT_NAME mdf_train)

@@ -13,9 +13,11 @@
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
+#include "model/train/calibrate.h"
 #include "model/train/golden.h"
 #include "model/train/synth.h"
 #include "model/train/trainer.h"
@@ -78,6 +80,30 @@ ABSL_FLAG(int, nominal_windows, 32,
           "mdf: valid windows for nominal anomaly stats (0 = skip).");
 // golden.
 ABSL_FLAG(std::string, out_dir, "tests/testdata", "golden: output folder.");
+// calibrate.
+ABSL_FLAG(std::string, model, "",
+          "calibrate: model file to calibrate (rewritten in place unless "
+          "--out is given).");
+ABSL_FLAG(std::string, split, "valid",
+          "calibrate: episodes to use: valid (held-out, /mask/valid), train "
+          "or all.");
+ABSL_FLAG(bool, include_failures, false,
+          "calibrate: also use episodes whose success attribute is 0.");
+ABSL_FLAG(int, max_episodes, 0, "calibrate: at most N episodes (0 = all).");
+ABSL_FLAG(std::string, history, "2",
+          "calibrate: window lengths to calibrate, comma-separated (the "
+          "StreamControl session histories that will be monitored).");
+ABSL_FLAG(std::string, levels, "",
+          "calibrate: noise levels of the score, comma-separated (empty = "
+          "the model's anomaly defaults); sessions score with these.");
+ABSL_FLAG(int, draws, 0,
+          "calibrate: noise draws per level (0 = the model's default).");
+ABSL_FLAG(std::string, unobserved, "pcd_full",
+          "calibrate: modalities the robot does not send (discarded in every "
+          "window), comma-separated.");
+ABSL_FLAG(int, stride, 1, "calibrate: frames between scored frames.");
+ABSL_FLAG(int, max_frames, 4000,
+          "calibrate: scored frames per window length (evenly subsampled).");
 
 namespace {
 
@@ -98,6 +124,20 @@ OptimOptions Optim() {
   o.progress = absl::GetFlag(FLAGS_progress);
   o.seed = absl::GetFlag(FLAGS_seed);
   return o;
+}
+
+absl::StatusOr<std::vector<int>> ParseInts(const std::string& csv,
+                                           const char* flag) {
+  std::vector<int> out;
+  for (absl::string_view part : absl::StrSplit(csv, ',', absl::SkipEmpty())) {
+    int v = 0;
+    if (!absl::SimpleAtoi(part, &v)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "--", flag, ": '", std::string(part), "' is not an integer"));
+    }
+    out.push_back(v);
+  }
+  return out;
 }
 
 absl::Status Require(const std::string& value, const char* flag) {
@@ -127,6 +167,42 @@ absl::Status Run(const std::string& command) {
         mdf::train::WriteGoldenFiles(dir, absl::GetFlag(FLAGS_seed)));
     spdlog::info("golden: wrote {}/{{{}, {}}}", dir,
                  mdf::train::kGoldenModelFile, mdf::train::kGoldenJsonFile);
+    return absl::OkStatus();
+  }
+  if (command == "calibrate") {
+    mdf::train::CalibrateOptions o;
+    o.model_path = absl::GetFlag(FLAGS_model);
+    o.data_path = absl::GetFlag(FLAGS_data);
+    o.out_path = out;
+    MDF_RETURN_IF_ERROR(Require(o.model_path, "model"));
+    MDF_RETURN_IF_ERROR(Require(o.data_path, "data"));
+    o.split = absl::GetFlag(FLAGS_split);
+    o.include_failures = absl::GetFlag(FLAGS_include_failures);
+    o.max_episodes = absl::GetFlag(FLAGS_max_episodes);
+    MDF_ASSIGN_OR_RETURN(o.monitor.windows,
+                         ParseInts(absl::GetFlag(FLAGS_history), "history"));
+    MDF_ASSIGN_OR_RETURN(o.monitor.levels,
+                         ParseInts(absl::GetFlag(FLAGS_levels), "levels"));
+    o.monitor.draws = absl::GetFlag(FLAGS_draws);
+    o.monitor.unobserved = absl::StrSplit(absl::GetFlag(FLAGS_unobserved), ',',
+                                          absl::SkipEmpty());
+    o.monitor.stride = absl::GetFlag(FLAGS_stride);
+    o.monitor.max_frames = absl::GetFlag(FLAGS_max_frames);
+    o.monitor.seed = absl::GetFlag(FLAGS_seed);
+    MDF_ASSIGN_OR_RETURN(const auto report,
+                         mdf::train::CalibrateModelFile(o));
+    for (const mdf::MonitorCalibration& c : report.calibrations) {
+      for (const auto& [name, stats] : c.modalities) {
+        spdlog::info(
+            "calibrate: window {} {:<12} n={} mean={:.4g} std={:.4g} "
+            "p99={:.4g} max={:.4g}",
+            c.window, name, stats.count, stats.mean, stats.std,
+            stats.quantiles[stats.quantiles.size() * 99 / 100],
+            stats.quantiles.back());
+      }
+    }
+    spdlog::info("calibrate: wrote {} ({} episodes, {} frames)",
+                 report.out_path, report.episodes, report.frames);
     return absl::OkStatus();
   }
   mdf::train::SetTorchThreads(absl::GetFlag(FLAGS_threads));
@@ -184,7 +260,8 @@ absl::Status Run(const std::string& command) {
     return absl::OkStatus();
   }
   return absl::InvalidArgumentError(absl::StrCat(
-      "unknown command '", command, "' (synth | ae | mdf | golden; --help)"));
+      "unknown command '", command,
+      "' (synth | ae | mdf | golden | calibrate; --help)"));
 }
 
 }  // namespace
@@ -197,6 +274,8 @@ int main(int argc, char** argv) {
       "  mdf_train mdf    --data D.h5 --ae ae.safetensors --out "
       "model.safetensors\n"
       "  mdf_train golden --out_dir tests/testdata\n"
+      "  mdf_train calibrate --model M.safetensors --data D.h5 [--history 2] "
+      "[--out M2.safetensors]\n"
       "Flags below; --helpfull adds the libraries' flags.");
   const std::vector<char*> args = absl::ParseCommandLine(argc, argv);
   if (const absl::Status s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level));

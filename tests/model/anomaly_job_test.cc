@@ -3,6 +3,8 @@
 #include <cmath>
 #include <set>
 
+#include "absl/strings/str_cat.h"
+
 #include "common/status_matchers.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
@@ -224,6 +226,81 @@ TEST_F(AnomalyJobTest, ValidationNamesTheField) {
   auto job = AnomalyJob::Create(*model_, s);
   ASSERT_THAT(job, IsOk());
   EXPECT_EQ((*job)->num_windows(), 2 * M_ * 3 * 2);  // Tiny: 3 levels, 2 draws.
+}
+
+TEST_F(AnomalyJobTest, ScoredMaskSweepsOnlyThoseCellsAndMatchesTheFullMap) {
+  AnomalySpec spec = Spec(3, AnomalyMode::kSweeping);
+  const AnomalyResult full = Score(spec);
+  // Only the newest frame's cells: the others stay clean conditions, so each
+  // scored cell sees exactly the windows it saw in the full sweep.
+  spec.scored.assign(3 * M_, 0);
+  for (int m = 0; m < M_; ++m) spec.scored[2 * M_ + m] = 1;
+  int windows = 0;
+  const AnomalyResult newest = Score(spec, &windows);
+  EXPECT_EQ(windows, M_ * 3 * 2);
+  for (int cell = 0; cell < 3 * M_; ++cell) {
+    if (cell >= 2 * M_) {
+      EXPECT_DOUBLE_EQ(newest.scores[cell], full.scores[cell]) << cell;
+    } else {
+      EXPECT_TRUE(std::isnan(newest.scores[cell])) << cell;
+    }
+  }
+  EXPECT_EQ(newest.argmax_t, 2);
+}
+
+TEST_F(AnomalyJobTest, ScoredCellMustBeAvailable) {
+  AnomalySpec spec = Spec(2, AnomalyMode::kSweeping);
+  spec.available.assign(2 * M_, 1);
+  spec.available[M_] = 0;
+  spec.scored.assign(2 * M_, 0);
+  spec.scored[M_] = 1;
+  EXPECT_THAT(AnomalyJob::Create(*model_, spec),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr(absl::StrCat("scored[", M_, "]"))));
+  spec.scored = {1};
+  EXPECT_THAT(
+      AnomalyJob::Create(*model_, spec),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("scored")));
+  spec = Spec(2, AnomalyMode::kSweeping);
+  spec.max_windows_per_step = -1;
+  EXPECT_THAT(AnomalyJob::Create(*model_, spec),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("max_windows_per_step")));
+}
+
+TEST_F(AnomalyJobTest, RoundsOfAtMostMaxWindowsGiveTheSameScores) {
+  AnomalySpec spec = Spec(3, AnomalyMode::kSweeping);
+  const AnomalyResult one_round = Score(spec);
+  const int total = 3 * M_ * 3 * 2;
+  spec.max_windows_per_step = 7;
+  auto job = *AnomalyJob::Create(*model_, spec);
+  EXPECT_EQ(job->remaining_steps(), (total + 6) / 7);
+  int rounds = 0, windows = 0;
+  const int D = D_;
+  while (!job->done()) {
+    const auto pending = job->PendingWindows();
+    ASSERT_LE(pending.size(), 7u);
+    ASSERT_GT(pending.size(), 0u);
+    windows += static_cast<int>(pending.size());
+    std::vector<std::vector<float>> eps(pending.size());
+    std::vector<float*> out;
+    std::vector<const float*> in;
+    for (size_t i = 0; i < pending.size(); ++i) {
+      eps[i].resize(size_t(pending[i].num_timesteps) * D);
+      out.push_back(eps[i].data());
+      in.push_back(eps[i].data());
+    }
+    ASSERT_THAT(model_->PredictNoise(pending, out, &ws_), IsOk());
+    const int before = job->remaining_steps();
+    job->Advance(in);
+    ++rounds;
+    EXPECT_EQ(job->remaining_steps(), job->done() ? 0 : before - 1);
+  }
+  EXPECT_EQ(windows, total);
+  EXPECT_EQ(rounds, (total + 6) / 7);
+  EXPECT_EQ(job->result().scores, one_round.scores);
+  EXPECT_EQ(job->result().argmax_t, one_round.argmax_t);
+  EXPECT_EQ(job->result().argmax_m, one_round.argmax_m);
 }
 
 }  // namespace

@@ -12,6 +12,11 @@ mdf_add_test(model_manager_test
   DEPS mdf::mdf_serving mdf::mdf_common_testing
   LABELS unit)
 
+mdf_add_test(monitor_test
+  SOURCES monitor_test.cc
+  DEPS mdf::mdf_serving mdf::mdf_common_testing
+  LABELS unit)
+
 mdf_add_test(request_builder_test
   SOURCES request_builder_test.cc
   DEPS mdf::mdf_serving mdf::mdf_common_testing
@@ -21,6 +26,11 @@ if(TARGET mdf_grpc_service AND TARGET mdf_client)
   mdf_add_test(grpc_service_test
     SOURCES grpc_service_test.cc
     DEPS mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_common_testing
+    LABELS integration
+    TIMEOUT 120)
+  mdf_add_test(monitoring_test
+    SOURCES monitoring_test.cc
+    DEPS mdf::mdf_grpc_service mdf::mdf_common_testing
     LABELS integration
     TIMEOUT 120)
 endif()

@@ -10,6 +10,7 @@
 #include "common/status_matchers.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "model/anomaly_job.h"
 #include "model/run_job.h"
 #include "model/sampling_job.h"
 #include "tests/server/test_model.h"
@@ -140,6 +141,63 @@ TEST_F(SchedulerTest, ConcurrentJobsAtDifferentStepsShareForwardPasses) {
   }
   // Batched: far fewer forward passes than one per job step.
   EXPECT_LT(scheduler.forward_passes(), total_steps / 2);
+}
+
+// Live monitoring's scoring jobs (issue 8): an anomaly sweep split into
+// rounds that fit the batch rides along with a sampling job instead of
+// waiting for an empty batch, and scores the same as when run alone.
+TEST_F(SchedulerTest, SplitAnomalySweepSharesForwardPassesWithSampling) {
+  const ModelConfig& c = model_->config();
+  const int M = c.num_modalities();
+  auto sweep = [&](int per_step) {
+    AnomalySpec spec;
+    spec.num_timesteps = 2;
+    spec.values.resize(2 * c.feature_dim());
+    for (size_t i = 0; i < spec.values.size(); ++i) {
+      spec.values[i] = std::cos(0.2f * i);
+    }
+    spec.scored.assign(2 * M, 0);
+    for (int m = 0; m < M; ++m) spec.scored[M + m] = 1;  // Newest frame.
+    spec.levels = {10, 100, 300};
+    spec.draws = 2;
+    spec.seed = 4;
+    spec.max_windows_per_step = per_step;
+    absl::StatusOr<std::unique_ptr<AnomalyJob>> job =
+        AnomalyJob::Create(*model_, spec);
+    EXPECT_THAT(job, IsOk());
+    return std::shared_ptr<AnomalyJob>(std::move(*job));
+  };
+  ASSERT_EQ(sweep(0)->num_windows(), M * 3 * 2);  // 30 > the batch below.
+  auto run = [&](int per_step, std::vector<double>* scores) {
+    SchedulerOptions options;
+    options.max_batch_windows = 16;
+    options.max_queue_wait = absl::Milliseconds(50);
+    Scheduler scheduler(options, nullptr);
+    std::shared_ptr<DdimSampleJob> sample = Job(3, 10, 1);
+    std::shared_ptr<AnomalyJob> score = sweep(per_step);
+    Done sampled, scored;
+    EXPECT_THAT(scheduler.Submit(model_, sample, {}, sampled.Callback()),
+                IsOk());
+    EXPECT_THAT(scheduler.Submit(model_, score, {}, scored.Callback()),
+                IsOk());
+    sampled.notification.WaitForNotification();
+    scored.notification.WaitForNotification();
+    EXPECT_THAT(sampled.status, IsOk());
+    EXPECT_THAT(scored.status, IsOk());
+    *scores = score->result().scores;
+    return scheduler.forward_passes();
+  };
+  std::vector<double> whole, split;
+  // Unsplit, the sweep does not fit beside the sampling job: it waits for
+  // the batch to empty and runs alone afterwards.
+  EXPECT_EQ(run(0, &whole), 11);
+  // Split into rounds of 8 windows, its 4 rounds share the sampling job's
+  // 10 forward passes.
+  EXPECT_EQ(run(8, &split), 10);
+  for (int m = 0; m < M; ++m) {
+    EXPECT_TRUE(std::isfinite(split[M + m]));
+    EXPECT_EQ(split[M + m], whole[M + m]) << m;  // Batch-invariant engine.
+  }
 }
 
 TEST_F(SchedulerTest, FullQueueRejectsAtOnceWithResourceExhausted) {

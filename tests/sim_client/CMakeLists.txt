@@ -18,4 +18,8 @@ if(TARGET mdf_sim_runner AND TARGET mdf_grpc_service)
     DEPS mdf_sim_runner mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_model
          mdf::mdf_common_testing
     LABELS integration TIMEOUT 300)
+  mdf_add_test(sim_monitoring_loop_test SOURCES monitoring_loop_test.cc
+    DEPS mdf_sim_runner mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_model
+         mdf::mdf_common_testing
+    LABELS integration TIMEOUT 300)
 endif()

@@ -1,0 +1,322 @@
+// The robot side of live anomaly monitoring (issue 8 item 3): disturbances
+// injected into the simulated cell, alerts from a real loopback server, the
+// reaction to them and their report.
+//
+// The server runs the hand-built "linear denoiser" of
+// tests/server/monitoring_test.cc on the cell's modalities (a cell's score
+// grows with its normalized value's magnitude, only in its own column), with
+// tiny action statistics so its sampled actions barely move the arm, and is
+// calibrated on the frames of the same cell holding still. A push then shows
+// up in the wrench column and a distractor in the point-cloud column, as they
+// would with a trained model.
+#include <cmath>
+#include <filesystem>
+#include <memory>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "client/mdf_client.h"
+#include "common/status_matchers.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "model/monitor_calibration.h"
+#include "server/request_builder.h"
+#include "sim_client/closed_loop.h"
+#include "sim_client/score_plot.h"
+#include "tests/server/grpc_test_util.h"
+
+namespace mdf::sim {
+namespace {
+
+using ::mdf::testing::IsOk;
+using ::testing::AllOf;
+using ::testing::Ge;
+using ::testing::Le;
+
+constexpr uint64_t kSeed = 1000;
+
+// pcd_partial, pcd_full, wrench, action, proprio, reward.
+ModelConfig CellLinearConfig() {
+  ModelConfig c = serving::testing::ServingTestConfig();
+  ModalityConfig& wrench = c.modalities[2];
+  wrench.mean = {0, 0, 0, 0, 0, 0};
+  wrench.std = {1, 1, 1, 0.1f, 0.1f, 0.1f};
+  ModalityConfig& action = c.modalities[3];
+  action.raw_dim = action.feature_dim = 6;
+  action.mean.assign(6, 0.0f);
+  action.std.assign(6, 1e-4f);  // Sampled actions stay sub-millimetre.
+  ModalityConfig proprio = action;
+  proprio.name = "proprio";
+  proprio.raw_dim = proprio.feature_dim = kProprioDim;
+  proprio.mean.assign(kProprioDim, 0.0f);
+  proprio.std.assign(kProprioDim, 1.0f);
+  for (ModalityConfig& m : c.modalities) {
+    if (m.num_points > 0) {
+      m.num_points = 512;
+      m.cloud_center = {0.55f, 0.0f, 0.05f};
+      m.cloud_scale = 0.1f;
+      m.mean.assign(m.feature_dim, 0.0f);
+      m.std.assign(m.feature_dim, 0.02f);  // Cloud changes matter.
+    }
+  }
+  c.modalities.insert(c.modalities.begin() + 4, proprio);
+  c.transformer.d_model = 2 * c.feature_dim() + 2;  // 80
+  c.transformer.num_layers = 1;
+  c.transformer.num_heads = 2;
+  c.transformer.d_ff = 16;
+  return c;
+}
+
+// See tests/server/monitoring_test.cc: ε̂ of a cell ≈ its noised input.
+TensorMap LinearDenoiserWeights(const ModelConfig& c) {
+  TensorMap w = RandomWeights(c, 1);
+  const int D = c.feature_dim(), M = c.num_modalities();
+  const int E = c.transformer.noise_hidden_dim, d = c.transformer.d_model;
+  const int in = D + M * E;
+  const float kC = 1e4f;
+  auto zero = [&](const std::string& name) {
+    std::fill(w.at(name).data.begin(), w.at(name).data.end(), 0.0f);
+  };
+  zero("mdf.in_proj.weight");
+  zero("mdf.in_proj.bias");
+  int col = 0;
+  for (int m = 0; m < M; ++m) {
+    for (int j = 0; j < c.modalities[m].feature_dim; ++j) {
+      const int i = c.feature_offset(m) + j;
+      w.at("mdf.in_proj.weight").data[i * in + col + j] = 1.0f;
+      w.at("mdf.in_proj.weight").data[(D + i) * in + col + j] = -1.0f;
+    }
+    col += c.modalities[m].feature_dim + E;
+  }
+  w.at("mdf.in_proj.bias").data[2 * D] = kC;
+  w.at("mdf.in_proj.bias").data[2 * D + 1] = -kC;
+  zero("mdf.blocks.0.attn.proj.weight");
+  zero("mdf.blocks.0.attn.proj.bias");
+  zero("mdf.blocks.0.fc2.weight");
+  zero("mdf.blocks.0.fc2.bias");
+  std::fill(w.at("mdf.ln_f.weight").data.begin(),
+            w.at("mdf.ln_f.weight").data.end(), 1.0f);
+  zero("mdf.ln_f.bias");
+  zero("mdf.out_proj.weight");
+  zero("mdf.out_proj.bias");
+  const float sigma = kC * std::sqrt(2.0f / d);
+  for (int i = 0; i < D; ++i) w.at("mdf.out_proj.weight").data[i * d + i] = sigma;
+  return w;
+}
+
+class MonitoringLoopTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ModelConfig c = CellLinearConfig();
+    const TensorMap weights = LinearDenoiserWeights(c);
+    // Nominal frames: the cell holding still (what the linear policy does).
+    auto model = Model::FromFile(ModelFile{c, weights, ""});
+    ASSERT_THAT(model, IsOk());
+    auto cell = Cell::Create(CellConfig{});
+    ASSERT_THAT(cell, IsOk());
+    ASSERT_THAT((*cell)->Reset(kSeed), IsOk());
+    FeatureSequence seq;
+    std::mt19937_64 rng(1);
+    const Vector6d still = Vector6d::Zero();
+    for (int t = 0; t < 30; ++t) {
+      auto obs = (*cell)->Observe();
+      ASSERT_THAT(obs, IsOk());
+      const mdf::v1::Frame frame =
+          ToFrame(*obs, t > 0 ? &still : nullptr, t, t, {}, rng);
+      auto f = serving::EncodeFrame(**model, frame, "frame",
+                                    serving::FrameRules{});
+      ASSERT_THAT(f, IsOk());
+      for (int m = 0; m < c.num_modalities(); ++m) {
+        std::vector<float> v(c.modalities[m].feature_dim, 0.0f);
+        if (f->observed(m)) v = f->features[m];
+        seq.features.insert(seq.features.end(), v.begin(), v.end());
+        seq.observed.push_back(f->observed(m));
+      }
+      ++seq.num_frames;
+      ASSERT_THAT((*cell)->Step(still), IsOk());
+    }
+    MonitorCalibrationOptions o;
+    o.windows = {1, 2};
+    o.unobserved = {"pcd_full"};
+    o.seed = 77;
+    auto cal = CalibrateMonitor(**model, {&seq, 1}, o);
+    ASSERT_THAT(cal, IsOk());
+    c.monitor_calibration = *cal;
+    const std::string dir = absl::StrCat(repo_.path(), "/cell_linear/1");
+    std::filesystem::create_directories(dir);
+    ASSERT_THAT(WriteModelFile(dir + "/model.safetensors", c, weights), IsOk());
+    server_ = std::make_unique<serving::testing::TestServer>(
+        serving::testing::LoopbackOptions(repo_.path()));
+    client::ClientOptions co;
+    co.target = absl::StrCat("127.0.0.1:", server_->server->grpc_port());
+    auto client = client::MdfClient::Connect(co);
+    ASSERT_THAT(client, IsOk());
+    client_ = std::move(*client);
+  }
+
+  ClosedLoopOptions Options(InjectionKind kind) const {
+    ClosedLoopOptions o;
+    o.session.set_history(2);
+    o.session.set_horizon(3);
+    o.session.mutable_sampling()->set_steps(3);
+    mdf::v1::MonitoringOptions* m = o.session.mutable_monitoring();
+    m->set_alert_threshold(10.0);
+    m->set_seed(3);
+    o.execute_actions = 3;
+    o.injection.kind = kind;
+    o.injection.step = 6;
+    o.injection.force_n = 20.0;
+    o.injection.duration_steps = 4;
+    return o;
+  }
+
+  absl::StatusOr<EpisodeResult> Run(const ClosedLoopOptions& o) {
+    CellConfig cell;
+    cell.episode_seconds = 2.0;  // 20 control steps
+    ClosedLoopRunner runner(client_.get(), o, cell);
+    return runner.RunEpisode(kSeed);
+  }
+
+  serving::testing::TempDir repo_;
+  std::unique_ptr<serving::testing::TestServer> server_;
+  std::unique_ptr<client::MdfClient> client_;
+};
+
+TEST(InjectionTest, PushLoadsTheWristForItsDurationThenStops) {
+  auto cell = Cell::Create(CellConfig{});
+  ASSERT_THAT(cell, IsOk());
+  ASSERT_THAT((*cell)->Reset(kSeed), IsOk());
+  InjectionOptions push;
+  push.kind = InjectionKind::kPush;
+  push.step = 2;
+  push.duration_steps = 3;
+  push.force_n = 20.0;
+  std::vector<double> lateral;  // |horizontal sensor load| after each step
+  for (int step = 0; step < 8; ++step) {
+    const bool changed = ApplyInjection(push, 7, step, **cell);
+    EXPECT_EQ(changed, step == 2 || step == 5) << step;
+    ASSERT_THAT((*cell)->Step(Vector6d::Zero()), IsOk());
+    auto obs = (*cell)->Observe();
+    ASSERT_THAT(obs, IsOk());
+    const Eigen::Vector3d load =
+        (*cell)->world().SensorPose().linear() * obs->wrench.head<3>();
+    lateral.push_back(std::hypot(load.x(), load.y()));
+  }
+  for (int step : {0, 1}) EXPECT_LT(lateral[step], 3.0) << step;
+  for (int step : {3, 4}) EXPECT_NEAR(lateral[step], 20.0, 4.0) << step;
+  EXPECT_LT(lateral[7], 5.0);  // Released after 3 steps.
+  // The direction comes from the seed: the same seed pushes the same way.
+  EXPECT_FALSE(ApplyInjection({}, 7, 2, **cell));  // kind none: nothing
+}
+
+TEST(InjectionTest, DistractorAppearsInTheCameraCloudAndStays) {
+  auto cell = Cell::Create(CellConfig{});
+  ASSERT_THAT(cell, IsOk());
+  ASSERT_THAT((*cell)->Reset(kSeed), IsOk());
+  auto before = (*cell)->Observe();
+  ASSERT_THAT(before, IsOk());
+  InjectionOptions d;
+  d.kind = InjectionKind::kDistractor;
+  d.step = 0;
+  ASSERT_TRUE(ApplyInjection(d, 7, 0, **cell));
+  EXPECT_FALSE(ApplyInjection(d, 7, 1, **cell));  // Added once.
+  ASSERT_THAT((*cell)->Step(Vector6d::Zero()), IsOk());
+  auto after = (*cell)->Observe();
+  ASSERT_THAT(after, IsOk());
+  int hits = 0;
+  for (int8_t s : (*cell)->last_depth().segment) hits += s == kSegDistractor;
+  EXPECT_GT(hits, 50);
+  // The preprocessed cloud changed well beyond the arm's sub-mm settling.
+  const double moved =
+      (after->pcd_partial - before->pcd_partial).rowwise().norm().mean();
+  EXPECT_GT(moved, 0.005);
+}
+
+TEST_F(MonitoringLoopTest, PushIsDetectedInTheWrenchWithinAFewSteps) {
+  auto r = Run(Options(InjectionKind::kPush));
+  ASSERT_THAT(r, IsOk());
+  EXPECT_TRUE(r->monitored);
+  EXPECT_EQ(r->steps, 20);
+  EXPECT_EQ(r->injection_step, 6);
+  // Every frame sent was scored: 20 steps → frames at steps 0..19.
+  ASSERT_EQ(r->scores.size(), 20u);
+  for (size_t i = 0; i < r->scores.size(); ++i) {
+    EXPECT_EQ(r->scores[i].step, static_cast<int>(i));
+    EXPECT_GT(r->scores[i].latency_s, 0.0);
+  }
+  EXPECT_EQ(r->frames_unscored, 0);
+  EXPECT_EQ(r->false_alerts, 0);
+  ASSERT_TRUE(r->detected);
+  EXPECT_EQ(r->detection_modality, "wrench");
+  EXPECT_THAT(r->detection_delay_steps, AllOf(Ge(1), Le(2)));
+  EXPECT_DOUBLE_EQ(r->detection_delay_s, r->detection_delay_steps / 10.0);
+  EXPECT_TRUE(r->reaction.empty());  // on_alert = continue
+
+  const nlohmann::json report = ReportJson(Options(InjectionKind::kPush), {*r},
+                                           Summarize({*r}));
+  const nlohmann::json& s = report["summary"]["monitoring"];
+  EXPECT_EQ(s["detected"], 1);
+  EXPECT_EQ(s["detection_rate"], 1.0);
+  EXPECT_EQ(s["attribution_accuracy"], 1.0);
+  EXPECT_EQ(s["false_alerts"], 0);
+  EXPECT_EQ(report["options"]["monitoring"]["expected_modality"], "wrench");
+  const nlohmann::json& ep = report["episodes"][0]["monitoring"];
+  EXPECT_EQ(ep["injection_step"], 6);
+  EXPECT_EQ(ep["scores"].size(), 20u);
+  ASSERT_GE(ep["alerts"].size(), 1u);
+  EXPECT_EQ(ep["alerts"][0]["transition"], "raised");
+  // The plot of this episode has one series per scored modality.
+  auto plot = EpisodeScorePlot(report, {});
+  ASSERT_THAT(plot, IsOk());
+  EXPECT_EQ(plot->series.size(), 4u);  // pcd_partial, wrench, proprio, reward
+  EXPECT_GE(plot->points.size(), 1u);
+}
+
+TEST_F(MonitoringLoopTest, DistractorIsDetectedInThePointCloud) {
+  auto r = Run(Options(InjectionKind::kDistractor));
+  ASSERT_THAT(r, IsOk());
+  EXPECT_EQ(r->false_alerts, 0);
+  ASSERT_TRUE(r->detected);
+  EXPECT_EQ(r->detection_modality, "pcd_partial");
+  EXPECT_EQ(r->detection_delay_steps, 1);  // The first frame that shows it.
+}
+
+TEST_F(MonitoringLoopTest, NominalEpisodeRaisesNoAlert) {
+  auto r = Run(Options(InjectionKind::kNone));
+  ASSERT_THAT(r, IsOk());
+  EXPECT_EQ(r->injection_step, -1);
+  EXPECT_EQ(r->scores.size(), 20u);
+  EXPECT_EQ(r->alerts.size(), 0u);
+  EXPECT_FALSE(r->detected);
+}
+
+TEST_F(MonitoringLoopTest, StopEndsTheEpisodeAtTheAlert) {
+  ClosedLoopOptions o = Options(InjectionKind::kPush);
+  o.monitor.on_alert = AlertReaction::kStop;
+  auto r = Run(o);
+  ASSERT_THAT(r, IsOk());
+  ASSERT_TRUE(r->detected);
+  EXPECT_EQ(r->reaction, "stopped");
+  // The robot halts before executing the step after the alerting frame.
+  EXPECT_EQ(r->reaction_step, 6 + r->detection_delay_steps);
+  EXPECT_EQ(r->steps, r->reaction_step);
+}
+
+TEST_F(MonitoringLoopTest, BackOffRetreatsThenResumes) {
+  ClosedLoopOptions o = Options(InjectionKind::kPush);
+  o.monitor.on_alert = AlertReaction::kBackOff;
+  o.monitor.back_off_steps = 3;
+  auto r = Run(o);
+  ASSERT_THAT(r, IsOk());
+  ASSERT_TRUE(r->detected);
+  EXPECT_EQ(r->reaction, "backed_off");
+  EXPECT_EQ(r->reaction_step, 6 + r->detection_delay_steps);
+  EXPECT_EQ(r->steps, 20);  // Resumed until the time limit.
+  // Three 2 cm steps straight up (the compliant OSC lags a little).
+  EXPECT_GT(r->back_off_rise_m, 0.03);
+  EXPECT_LT(r->back_off_rise_m, 0.07);
+  ASSERT_EQ(r->scores.size(), 20u);  // The retreat's frames were scored too.
+}
+
+}  // namespace
+}  // namespace mdf::sim
