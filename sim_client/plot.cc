@@ -270,11 +270,15 @@ RgbImage RenderLinePlot(const PlotSpec& spec, int width, int height,
       DrawText(img, px0 + 4 * ts, y - glyph_h - 2 * ts, m.label, m.color, ts);
     }
   }
+  // Vertical marker labels stack downwards so coinciding markers stay
+  // readable.
+  int label_row = 0;
   for (const PlotMarker& m : spec.vertical) {
     const int x = sx(m.value);
     Line(img, x, py0, x, py1, m.color, m.dashed ? 6 : 0);
     if (!m.label.empty()) {
-      DrawText(img, x + 3 * ts, py0 + 2 * ts, m.label, m.color, ts);
+      DrawText(img, x + 3 * ts, py0 + 2 * ts + label_row++ * (glyph_h + 2 * ts),
+               m.label, m.color, ts);
     }
   }
   // Series.

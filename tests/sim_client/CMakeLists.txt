@@ -8,6 +8,8 @@ mdf_add_test(sim_cell_test SOURCES cell_test.cc
   DEPS mdf::mdf_sim mdf::mdf_common_testing Threads::Threads TIMEOUT 300)
 mdf_add_test(sim_dataset_test SOURCES dataset_test.cc
   DEPS mdf::mdf_sim mdf::mdf_common_testing)
+mdf_add_test(sim_plot_test SOURCES plot_test.cc
+  DEPS mdf::mdf_sim mdf::mdf_common_testing)
 # ~100 full expert episodes: minutes on one core.
 mdf_add_test(sim_expert_test SOURCES expert_test.cc
   DEPS mdf::mdf_sim mdf::mdf_common_testing LABELS slow TIMEOUT 1800)
