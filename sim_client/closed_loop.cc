@@ -11,6 +11,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
+#include "sim_client/expert.h"
 
 namespace mdf::sim {
 namespace {
@@ -179,6 +180,35 @@ bool ApplyInjection(const InjectionOptions& injection, uint64_t seed, int step,
   return true;
 }
 
+namespace {
+// Leaves out what the server must not get: modalities the session declared
+// absent (the robot has no such sensor) and modalities the served model does
+// not have (e.g. wrench for a model trained without it).
+mdf::v1::Frame ForServer(mdf::v1::Frame frame,
+                         const std::vector<std::string>& left_out) {
+  for (const std::string& m : left_out) {
+    if (m == "wrench") frame.clear_wrench();
+    if (m == "pcd_partial") frame.clear_pcd_partial();
+    if (m == "proprio") frame.clear_proprio();
+    if (m == "reward") frame.clear_reward();
+  }
+  return frame;
+}
+
+// Ground-truth progress after one executed step.
+void RecordStep(const Cell& cell, const Vector6d& action, bool trace,
+                EpisodeResult& result) {
+  const PrivilegedState p = cell.privileged();
+  result.final_lateral_error_m = p.lateral_error;
+  result.final_depth_m = p.depth;
+  result.max_depth_m = std::max(result.max_depth_m, p.depth);
+  if (trace) {
+    result.trace.push_back(
+        {cell.step_count(), p.lateral_error, p.depth, action});
+  }
+}
+}  // namespace
+
 ClosedLoopRunner::ClosedLoopRunner(client::MdfClient* client,
                                    ClosedLoopOptions options,
                                    CellConfig cell_config)
@@ -204,6 +234,15 @@ class ClosedLoopRunner::Episode {
     result_.seed = seed;
     result_.monitored = monitored_;
     result_.injection = options.injection.kind;
+    left_out_.assign(options.session.absent_modalities().begin(),
+                     options.session.absent_modalities().end());
+    for (const char* m : {"wrench", "pcd_partial", "proprio", "reward"}) {
+      bool in_model = false;
+      for (const auto& info : stream_->started().model_info().modalities()) {
+        in_model |= info.name() == m;
+      }
+      if (!in_model) left_out_.push_back(m);
+    }
   }
 
   absl::StatusOr<EpisodeResult> Run();
@@ -234,6 +273,8 @@ class ClosedLoopRunner::Episode {
   std::mt19937_64 rng_;
   const int64_t period_ns_;
   const bool monitored_;
+  // Modalities not sent: declared absent, or not in the served model.
+  std::vector<std::string> left_out_;
   EpisodeResult result_;
   uint64_t frame_seq_ = 0;
   bool have_action_ = false;
@@ -251,12 +292,13 @@ absl::StatusOr<uint64_t> ClosedLoopRunner::Episode::SendFrame(bool decision) {
   const uint64_t seq = ++frame_seq_;
   // Timestamps are simulated time, so observation age is in sim time.
   const mdf::v1::Frame frame =
-      ToFrame(obs, have_action_ ? &last_action_ : nullptr,
-              static_cast<int64_t>(cell_->step_count()) * period_ns_, seq,
-              options_.corruption, rng_);
+      ForServer(ToFrame(obs, have_action_ ? &last_action_ : nullptr,
+                        static_cast<int64_t>(cell_->step_count()) * period_ns_,
+                        seq, options_.corruption, rng_),
+                left_out_);
   sent_[seq] = Clock::now();
-  (void)decision;  // Every frame may get a chunk; only decisions are used.
-  if (!stream_->Send(frame)) {
+  // Intermediate frames are history-only: the server samples no chunk.
+  if (!(decision ? stream_->Send(frame) : stream_->SendHistoryOnly(frame))) {
     const absl::Status closed = stream_->Close();
     return closed.ok() ? absl::InternalError("stream closed while sending")
                        : closed;
@@ -338,6 +380,7 @@ absl::Status ClosedLoopRunner::Episode::Step(const Vector6d& action) {
   MDF_RETURN_IF_ERROR(cell_->Step(action));
   last_action_ = cell_->last_action();  // as executed (clipped)
   have_action_ = true;
+  RecordStep(*cell_, last_action_, options_.trace, result_);
   return absl::OkStatus();
 }
 
@@ -471,6 +514,29 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   return episode.Run();
 }
 
+absl::StatusOr<EpisodeResult> RunExpertEpisode(uint64_t seed,
+                                               const CellConfig& cell_config) {
+  EpisodeResult result;
+  MDF_ASSIGN_OR_RETURN(std::unique_ptr<Cell> cell, Cell::Create(cell_config));
+  MDF_RETURN_IF_ERROR(cell->Reset(seed));
+  Expert expert;
+  expert.Reset(*cell, seed);
+  const auto wall_start = Clock::now();
+  while (!cell->done()) {
+    MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
+    (void)obs;  // The expert reads privileged state; observe as the robot.
+    MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
+    RecordStep(*cell, cell->last_action(), false, result);
+  }
+  result.seed = seed;
+  result.success = cell->success();
+  result.steps = cell->step_count();
+  result.sim_seconds = cell->step_count() / cell_config.policy_hz;
+  result.wall_seconds = Seconds(Clock::now() - wall_start);
+  result.model_name = "expert";
+  return result;
+}
+
 Summary Summarize(const std::vector<EpisodeResult>& results) {
   Summary s;
   s.episodes = static_cast<int>(results.size());
@@ -597,6 +663,14 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
                               const Summary& summary) {
   nlohmann::json episodes = nlohmann::json::array();
   for (const EpisodeResult& r : results) {
+    nlohmann::json trace = nlohmann::json::array();
+    for (const StepTrace& t : r.trace) {
+      trace.push_back({{"step", t.step},
+                       {"lateral_error_m", t.lateral_error_m},
+                       {"depth_m", t.depth_m},
+                       {"action", std::vector<double>(t.action.data(),
+                                                      t.action.data() + 6)}});
+    }
     episodes.push_back({{"seed", r.seed},
                         {"success", r.success},
                         {"steps", r.steps},
@@ -607,8 +681,12 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
                         {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
                         {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
                         {"chunk_latency_s", r.chunk_latency_s},
+                        {"final_lateral_error_m", r.final_lateral_error_m},
+                        {"final_depth_m", r.final_depth_m},
+                        {"max_depth_m", r.max_depth_m},
                         {"model", r.model_name},
-                        {"model_version", r.model_version}});
+                        {"model_version", r.model_version},
+                        {"trace", trace}});
     if (r.monitored) {
       episodes.back()["monitoring"] =
           MonitoringJson(r, options.monitor.record_scores);
@@ -622,6 +700,8 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
             {"horizon", so.horizon()},
             {"mode", mdf::v1::SampleMode_Name(so.mode())},
             {"steps", so.sampling().steps()},
+            {"eta", so.sampling().eta()},
+            {"estimate_state", so.estimate_state()},
             {"absent_modalities", absent},
             {"execute_actions", options.execute_actions},
             {"pcd_translate_m", options.corruption.translate_m},

@@ -58,9 +58,11 @@ absl::StatusOr<FeatureSequence> FeaturizeEpisode(const Model& model,
         return Invalid(e, "rewards",
                        absl::StrCat("model reward has ", mc.raw_dim, " dims"));
       }
-      for (int64_t i = 0; i < L; ++i) {
+      // rewards[i] is of the state actions[i] reached, i.e. of frame i+1
+      // (the reward a robot reports with that frame); frame 0 has none.
+      for (int64_t i = 1; i < L; ++i) {
         MDF_RETURN_IF_ERROR(
-            model.NormalizeFeature(m, {&e.rewards[i], 1}, feature));
+            model.NormalizeFeature(m, {&e.rewards[i - 1], 1}, feature));
         put(i, m, feature);
       }
       continue;

@@ -6,7 +6,7 @@
 // The episodes are featurized with the Eigen engine exactly as a monitored
 // StreamControl session featurizes frames (clouds through the model's frozen
 // encoders, vectors normalized with the model's statistics, frame i holding
-// actions[i-1] and rewards[i] as in training, model/train/README.md), then
+// actions[i-1] and rewards[i-1] as in training, model/train/README.md), then
 // model/monitor_calibration.h scores the newest frame of every window of each
 // requested length. Torch-free (library mdf_calibrate): only the HDF5 reader
 // and the engine.

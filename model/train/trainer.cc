@@ -538,7 +538,12 @@ absl::StatusOr<EpisodeFeatures> Featurize(const Episode& e,
           {torch::zeros({1, mc.raw_dim}), a.narrow(0, 0, L - 1)}, 0));
       avail.index_put_({0, m}, false);
     } else if (mc.name == "reward") {
-      cols.push_back(ToTensor(e.rewards, {L, 1}));
+      // rewards[i] is of the state reached by actions[i], i.e. of frame i+1:
+      // token t takes rewards[t-1] (ARCHITECTURE.md); token 0 has none.
+      const torch::Tensor r = ToTensor(e.rewards, {L, 1});
+      cols.push_back(
+          torch::cat({torch::zeros({1, 1}), r.narrow(0, 0, L - 1)}, 0));
+      avail.index_put_({0, m}, false);
     } else {
       MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(e, mc.name));
       if (a->row_size() != mc.raw_dim) {
@@ -597,7 +602,9 @@ LevelDraw DrawLevels(LevelSamplerKind kind, int64_t B, int64_t T, int64_t M,
     d.loss = valid_t.unsqueeze(2).expand({B, T, M}).clone();
     return d;
   }
-  // Binary mask: clean everything, noise future actions with one level.
+  // Binary mask: clean history, future actions at one shared level, future
+  // observations at level K-1 (what inference gives them: discard cells; a
+  // plain diffusion policy never sees future observations).
   d.levels = torch::zeros({B, T, M}, torch::kInt64);
   const torch::Tensor split =
       (torch::rand({B}) * (lengths - 1).to(torch::kFloat32))
@@ -607,6 +614,7 @@ LevelDraw DrawLevels(LevelSamplerKind kind, int64_t B, int64_t T, int64_t M,
   const torch::Tensor future =
       (torch::arange(T).unsqueeze(0) >= split.unsqueeze(1)) & valid_t;
   const torch::Tensor k = torch::randint(K, {B, 1}, torch::kInt64);
+  d.levels.masked_fill_(future.unsqueeze(2).expand({B, T, M}), K - 1);
   d.levels.select(2, action_index)
       .copy_(torch::where(future, k.expand({B, T}),
                           torch::zeros_like(future, torch::kInt64)));
@@ -827,8 +835,21 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
               TrainableParams(*ema->mdf), CheckpointPath(o.out_path), hooks));
   report.num_train_windows = tw.starts.size(0);
 
+  // Where the demonstrations came from: their seeds and the cell's config.
+  int64_t seed_min = std::numeric_limits<int64_t>::max(), seed_max = -1;
+  for (const auto* split : {&train, &valid}) {
+    for (const Episode& e : *split) {
+      seed_min = std::min(seed_min, e.seed);
+      seed_max = std::max(seed_max, e.seed);
+    }
+  }
+  nlohmann::json env = nlohmann::json::parse(data.env_json, nullptr,
+                                             /*allow_exceptions=*/false);
   config.provenance = {
       {"stage", "mdf"},
+      {"data_demos", train.size() + valid.size()},
+      {"data_seeds", {{"min", seed_min}, {"max", seed_max}}},
+      {"data_env", env.is_discarded() ? nlohmann::json(nullptr) : env},
       {"trainer", "mdf_train (libtorch " TORCH_VERSION ")"},
       {"data", o.data_path},
       {"train_episodes", train_f.size()},

@@ -15,36 +15,12 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "tests/server/grpc_test_util.h"
+#include "tests/sim_client/cell_test_model.h"
 
 namespace mdf::sim {
 namespace {
 
 using ::testing::DoubleNear;
-using ::testing::Ge;
-
-// The cell's modalities, in dataset order, with a tiny transformer.
-ModelConfig CellModelConfig() {
-  ModelConfig c = serving::testing::ServingTestConfig();
-  ModalityConfig& action = c.modalities[3];
-  action.raw_dim = action.feature_dim = 6;  // dxyz (m), drotvec (rad)
-  action.mean.assign(6, 0.0f);
-  action.std.assign(6, 0.01f);
-  ModalityConfig proprio = action;
-  proprio.name = "proprio";
-  proprio.raw_dim = proprio.feature_dim = kProprioDim;
-  proprio.mean.assign(kProprioDim, 0.0f);
-  proprio.std.assign(kProprioDim, 1.0f);
-  for (ModalityConfig& m : c.modalities) {
-    if (m.num_points > 0) {
-      m.num_points = 512;
-      m.cloud_center = {0.55f, 0.0f, 0.05f};
-      m.cloud_scale = 0.1f;
-    }
-  }
-  // pcd_partial, pcd_full, wrench, action, proprio, reward.
-  c.modalities.insert(c.modalities.begin() + 4, proprio);
-  return c;
-}
 
 Observation MakeObservation() {
   Observation obs;
@@ -150,7 +126,8 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
   EXPECT_DOUBLE_EQ(result->sim_seconds, 1.0);
   // One decision every 2 executed actions: 5 decisions, each with its chunk.
   EXPECT_EQ(result->chunk_latency_s.size(), 5u);
-  EXPECT_THAT(result->chunks_received, Ge(5));
+  // Intermediate frames are history-only: no chunk comes back for them.
+  EXPECT_EQ(result->chunks_received, 5);
   EXPECT_EQ(result->model_name, "cell_tiny");
   EXPECT_EQ(result->model_version, 1);
   for (double latency : result->chunk_latency_s) {
@@ -161,6 +138,55 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
       ReportJson(options, {*result}, Summarize({*result}));
   EXPECT_EQ(report["summary"]["episodes"], 1);
   EXPECT_EQ(report["options"]["horizon"], 3);
+}
+
+// Frames leave out what the server would reject: modalities declared absent
+// by the session, and modalities the served model does not have.
+TEST(ClosedLoopTest, LeavesOutAbsentAndUnmodelledSensors) {
+  serving::testing::TempDir repo;
+  ModelConfig no_wrench = CellModelConfig();
+  std::erase_if(no_wrench.modalities,
+                [](const ModalityConfig& m) { return m.name == "wrench"; });
+  serving::testing::WriteTestModel(repo.path(), "cell_tiny", 1, 5,
+                                   CellModelConfig());
+  serving::testing::WriteTestModel(repo.path(), "cell_no_wrench", 1, 5,
+                                   no_wrench);
+  for (const char* model : {"cell_tiny", "cell_no_wrench"}) {
+    serving::MdfServerOptions server_options =
+        serving::testing::LoopbackOptions(repo.path());
+    server_options.models.model_name = model;
+    serving::testing::TestServer server(server_options);
+    client::ClientOptions client_options;
+    client_options.target =
+        absl::StrCat("127.0.0.1:", server.server->grpc_port());
+    auto client = client::MdfClient::Connect(client_options);
+    ASSERT_TRUE(client.ok()) << client.status();
+    ClosedLoopOptions options;
+    options.session.set_history(2);
+    options.session.set_horizon(2);
+    options.session.mutable_sampling()->set_steps(2);
+    if (std::string(model) == "cell_tiny") {
+      options.session.add_absent_modalities("wrench");
+    }
+    options.execute_actions = 2;
+    CellConfig cell;
+    cell.episode_seconds = 0.4;
+    ClosedLoopRunner runner(client->get(), options, cell);
+    absl::StatusOr<EpisodeResult> result = runner.RunEpisode(1000);
+    ASSERT_TRUE(result.ok()) << model << ": " << result.status();
+    EXPECT_EQ(result->model_name, model);
+    EXPECT_EQ(result->chunks_received, 2);
+  }
+}
+
+TEST(ExpertEpisodeTest, ScriptedExpertInsertsOnAHeldOutSeed) {
+  absl::StatusOr<EpisodeResult> result = RunExpertEpisode(1000);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_TRUE(result->success);
+  EXPECT_LT(result->final_lateral_error_m, 0.0025);
+  EXPECT_GT(result->max_depth_m, 0.01);
+  EXPECT_TRUE(result->chunk_latency_s.empty());
+  EXPECT_EQ(result->model_name, "expert");
 }
 
 }  // namespace

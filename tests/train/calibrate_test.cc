@@ -108,8 +108,13 @@ TEST_F(CalibrateTest, FeaturizeFollowsTheTrainingTokenConventions) {
   const int action = *c.ModalityIndex("action");
   const int wrench = *c.ModalityIndex("wrench");
   EXPECT_EQ(seq->num_frames, 8);
-  // Frame 0 has no executed action; frame i carries actions[i-1].
+  // Frame 0 has no executed action; frame i carries actions[i-1] and the
+  // reward of the state it reached, rewards[i-1].
+  const int reward = *c.ModalityIndex("reward");
   EXPECT_EQ(seq->observed[0 * M + action], 0);
+  EXPECT_EQ(seq->observed[0 * M + reward], 0);
+  EXPECT_FLOAT_EQ(seq->features[4 * D + c.feature_offset(reward)],
+                  e.rewards[3]);
   EXPECT_EQ(seq->observed[3 * M + action], 1);
   EXPECT_FLOAT_EQ(seq->features[3 * D + c.feature_offset(action)],
                   e.actions.data[2 * 6]);  // mean 0, std 1
