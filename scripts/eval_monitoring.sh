@@ -16,8 +16,10 @@
 #   --history H            session history (default 2; the model needs a
 #                          calibration for it, see --calibrate_data)
 #   --calibrate_data D.h5  first run `mdf_train calibrate` on D.h5 (held-out
-#                          successful demos, /mask/valid) for --history into
-#                          a copy of MODEL; MODEL itself is not changed
+#                          successful demos) for --history into a copy of
+#                          MODEL; MODEL itself is not changed
+#   --calibrate_split S    which episodes of D.h5: valid (/mask/valid, the
+#                          default), train or all (a file of held-out demos)
 #   --inject_step S --force_n F --duration D   disturbance (20, 20 N, 10)
 #   --alert_threshold Z --clear_threshold Z --raise_frames N --clear_frames N
 #   --on_alert stop|back_off|continue   (default continue: the robot goes on,
@@ -35,7 +37,7 @@ build="${MDF_BUILD_DIR:-$root/build}"
 (($# >= 1)) || { sed -n '2,30p' "$0"; exit 2; }
 model="$1"; shift
 out=eval_monitoring episodes=50 seed=2000 clients=1 history=2
-calibrate_data="" inject_step=20 force_n=20 duration=10 on_alert=continue
+calibrate_data="" calibrate_split=valid inject_step=20 force_n=20 duration=10 on_alert=continue
 port=50071
 monitor_flags=()
 extra=()
@@ -47,6 +49,7 @@ while (($#)); do
     --clients) clients="$2"; shift 2 ;;
     --history) history="$2"; shift 2 ;;
     --calibrate_data) calibrate_data="$2"; shift 2 ;;
+    --calibrate_split) calibrate_split="$2"; shift 2 ;;
     --inject_step) inject_step="$2"; shift 2 ;;
     --force_n) force_n="$2"; shift 2 ;;
     --duration) duration="$2"; shift 2 ;;
@@ -71,7 +74,8 @@ if [[ -n "$calibrate_data" ]]; then
   [[ -x "$build/model/train/mdf_train" ]] || { echo "missing mdf_train" >&2; exit 2; }
   echo "eval: calibrating $model on $calibrate_data (history $history)"
   "$build/model/train/mdf_train" calibrate --model="$model" --data="$calibrate_data" \
-    --history="$history" --out="$repo/model.safetensors" | tee "$out/calibrate.log"
+    --history="$history" --split="$calibrate_split" \
+    --out="$repo/model.safetensors" 2>&1 | tee "$out/calibrate.log"
 else
   cp "$model" "$repo/model.safetensors"
 fi

@@ -19,6 +19,11 @@ several reports of one kind (parallel clients) are pooled. Per kind:
                         frame (1 = the first frame that can show it)
 --pick-episode prints the index of the episode to plot: the first detected one
 (or the first one) of an injection report, the first one of a nominal report.
+--sweep Z1,Z2,... replays the recorded per-frame z-scores through the same
+hysteresis as the server (server/monitor.h AlertTracker) for each alert
+threshold (with --modalities, --raise-frames, --clear-frames) and prints the
+table per threshold: what the evaluation would have given, without rerunning
+it (reports need --record_scores, the default).
 Standard library only.
 """
 import argparse
@@ -95,6 +100,83 @@ def pooled(reports):
     return row
 
 
+def replay_alerts(scores, modalities, alert, clear, raise_n, clear_n):
+    """Raised alerts [(step, modality, z)] of the AlertTracker hysteresis."""
+    state = {}
+    raised = []
+    for frame in scores:
+        for m, z in frame["z"].items():
+            if modalities and m not in modalities:
+                continue
+            if z is None:
+                continue  # no evidence: the run neither grows nor breaks
+            alerting, run = state.get(m, (False, 0))
+            towards = z < clear if alerting else z >= alert
+            if not towards:
+                state[m] = (alerting, 0)
+                continue
+            run += 1
+            if run >= (clear_n if alerting else raise_n):
+                if not alerting:
+                    raised.append((frame["step"], m, z))
+                state[m] = (not alerting, 0)
+            else:
+                state[m] = (alerting, run)
+    return raised
+
+
+def sweep(by_kind, thresholds, modalities, raise_n, clear_n):
+    print(f"replayed: modalities {','.join(modalities) or 'all recorded'}, "
+          f"raise_frames {raise_n}, clear_frames {clear_n}\n")
+    print("| alert z | push detected | push → wrench | distractor detected | "
+          "distractor → pcd_partial | false alerts / nominal episode | "
+          "median delay push / distractor |")
+    print("|---|---|---|---|---|---|---|")
+    for z in thresholds:
+        clear = min(2.0, z - 1.0)
+        cells = {}
+        for kind, reports in by_kind.items():
+            win = reports[0]["options"]["monitoring"]["detect_window_steps"]
+            expected = reports[0]["options"]["monitoring"]["expected_modality"]
+            n = inj = det = att = false = 0
+            delays = []
+            for r in reports:
+                for ep in r["episodes"]:
+                    mon = ep["monitoring"]
+                    n += 1
+                    step0 = mon.get("injection_step")
+                    alerts = replay_alerts(mon["scores"], modalities, z, clear,
+                                           raise_n, clear_n)
+                    first = None
+                    for step, m, zz in alerts:
+                        if kind == "none" or step0 is None or step <= step0:
+                            false += 1
+                        elif step - step0 <= win:
+                            if first is None or (step == first[0] and zz > first[2]):
+                                first = (step, m, zz)
+                    if kind != "none" and step0 is not None:
+                        inj += 1
+                        if first is not None:
+                            det += 1
+                            att += first[1] == expected
+                            delays.append(first[0] - step0)
+            cells[kind] = (n, inj, det, att, false, delays)
+        def d(kind):
+            if kind not in cells:
+                return "—", "—", "—"
+            n, inj, det, att, _, delays = cells[kind]
+            return (pct(det, inj), pct(att, det),
+                    f"{statistics.median(delays):.1f}" if delays else "—")
+        pd, pa, pdel = d("push")
+        dd, da, ddel = d("distractor")
+        if "none" in cells:
+            n, _, _, _, false, _ = cells["none"]
+            fa = f"{false / n:.2f}" if n else "n/a"
+        else:
+            fa = "—"
+        print(f"| {z:g} | {pd} | {pa} | {dd} | {da} | {fa} | {pdel} / {ddel} |")
+
+
 def pct(num, den):
     return f"{100.0 * num / den:.1f}% ({num}/{den})" if den else "n/a"
 
@@ -115,6 +197,11 @@ def main():
     ap.add_argument("--json", help="also write the rows as JSON here")
     ap.add_argument("--pick-episode", action="store_true",
                     help="print the episode index to plot and exit")
+    ap.add_argument("--sweep", help="comma-separated alert thresholds to replay")
+    ap.add_argument("--modalities", default="",
+                    help="--sweep: comma-separated monitored modalities")
+    ap.add_argument("--raise-frames", type=int, default=1)
+    ap.add_argument("--clear-frames", type=int, default=3)
     args = ap.parse_args()
     reports = [load(p) for p in args.reports]
     if args.pick_episode:
@@ -123,6 +210,11 @@ def main():
     by_kind = {}
     for r in reports:
         by_kind.setdefault(r["options"]["monitoring"]["injection"], []).append(r)
+    if args.sweep:
+        sweep(by_kind, [float(z) for z in args.sweep.split(",")],
+              [m for m in args.modalities.split(",") if m],
+              args.raise_frames, args.clear_frames)
+        return
     rows = [pooled(by_kind[k]) for k in ("push", "distractor", "none") if k in by_kind]
     opts = reports[0]["options"]
     mon = opts["monitoring"]

@@ -747,6 +747,9 @@ nlohmann::json ReportJson(const ClosedLoopOptions& options,
         {"inject_step", inj.step},
         {"inject_force_n", inj.force_n},
         {"inject_duration_steps", inj.duration_steps},
+        {"distractor_half_extents_m",
+         {inj.distractor_half_extents.x(), inj.distractor_half_extents.y(),
+          inj.distractor_half_extents.z()}},
         {"expected_modality", ExpectedModality(inj.kind)}};
     nlohmann::json by_modality = summary.detections_by_modality;
     nlohmann::json alerts_by = summary.alerts_by_modality;

@@ -14,6 +14,7 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/time.h"
@@ -77,6 +78,8 @@ ABSL_FLAG(int, inject_step, 20,
 ABSL_FLAG(double, inject_force_n, 20.0, "push: horizontal force (N)");
 ABSL_FLAG(int, inject_duration_steps, 10,
           "push: duration in control steps (the distractor stays)");
+ABSL_FLAG(std::string, distractor_half_extents_m, "0.025,0.025,0.04",
+          "distractor: box half extents x,y,z (m)");
 ABSL_FLAG(std::string, on_alert, "continue",
           "reaction to a raised alert: stop | back_off | continue");
 ABSL_FLAG(int, back_off_steps, 5, "back_off: steps retreating straight up");
@@ -173,6 +176,19 @@ int main(int argc, char** argv) {
   options.injection.step = absl::GetFlag(FLAGS_inject_step);
   options.injection.force_n = absl::GetFlag(FLAGS_inject_force_n);
   options.injection.duration_steps = absl::GetFlag(FLAGS_inject_duration_steps);
+  {
+    std::vector<std::string> parts = absl::StrSplit(
+        absl::GetFlag(FLAGS_distractor_half_extents_m), ',', absl::SkipEmpty());
+    double v[3];
+    if (parts.size() != 3 || !absl::SimpleAtod(parts[0], &v[0]) ||
+        !absl::SimpleAtod(parts[1], &v[1]) ||
+        !absl::SimpleAtod(parts[2], &v[2]) || v[0] <= 0 || v[1] <= 0 ||
+        v[2] <= 0) {
+      spdlog::error("--distractor_half_extents_m must be x,y,z > 0 (m)");
+      return 2;
+    }
+    options.injection.distractor_half_extents = Eigen::Vector3d(v[0], v[1], v[2]);
+  }
   const std::string on_alert = absl::GetFlag(FLAGS_on_alert);
   if (on_alert == "stop") {
     options.monitor.on_alert = mdf::sim::AlertReaction::kStop;
