@@ -232,14 +232,15 @@ void BM_MonitorNewestFrame(benchmark::State& state) {
   const int M = c.num_modalities();
   std::vector<uint8_t> available(size_t(T) * M, 1);
   std::vector<bool> score(M, true);
-  for (int t = 0; t < T; ++t) available[t * M + *c.ModalityIndex("pcd_full")] = 0;
+  for (int t = 0; t < T; ++t)
+    available[t * M + *c.ModalityIndex("pcd_full")] = 0;
   score[*c.ModalityIndex("action")] = false;
   ForwardWorkspace ws;
   int windows = 0;
   for (auto _ : state) {
     AnomalySpec spec = NewestFrameSpec(
-        c, T, std::vector<float>(size_t(T) * c.feature_dim(), 0.1f),
-        available, score, {}, 0, 1);
+        c, T, std::vector<float>(size_t(T) * c.feature_dim(), 0.1f), available,
+        score, {}, 0, 1);
     auto job = AnomalyJob::Create(model, std::move(spec));
     if (!job.ok() || !RunJob(model, **job, &ws).ok()) std::abort();
     windows = (*job)->num_windows();

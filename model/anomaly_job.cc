@@ -56,8 +56,9 @@ absl::StatusOr<std::unique_ptr<AnomalyJob>> AnomalyJob::Create(
     }
   }
   if (spec.max_windows_per_step < 0) {
-    return Invalid("max_windows_per_step",
-                   absl::StrCat("must be >= 0, got ", spec.max_windows_per_step));
+    return Invalid(
+        "max_windows_per_step",
+        absl::StrCat("must be >= 0, got ", spec.max_windows_per_step));
   }
   if (spec.levels.empty()) spec.levels = c.anomaly.levels;
   for (size_t i = 0; i < spec.levels.size(); ++i) {

@@ -127,8 +127,8 @@ class AnomalyJob : public EngineJob {
   std::vector<float> features_;      // [num_windows, T, D].
   std::vector<int32_t> levels_buf_;  // [num_windows, T, M].
   std::vector<WindowRef> windows_;
-  size_t next_ = 0;        // First window of the next round.
-  size_t per_round_ = 0;   // Windows per round (>= 1).
+  size_t next_ = 0;          // First window of the next round.
+  size_t per_round_ = 0;     // Windows per round (>= 1).
   std::vector<double> sum_;  // [T, M] KL sums over the rounds so far.
   AnomalyResult result_;
   bool done_ = false;

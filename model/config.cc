@@ -216,8 +216,9 @@ absl::Status ModelConfig::Validate() const {
     const MonitorCalibration& mc = monitor_calibration[i];
     const std::string f = absl::StrCat("monitor_calibration[", i, "]");
     if (mc.window < 1 || mc.window > t.t_max) {
-      return Invalid(f + ".window", absl::StrCat("must be in [1, t_max = ",
-                                                 t.t_max, "], got ", mc.window));
+      return Invalid(f + ".window",
+                     absl::StrCat("must be in [1, t_max = ", t.t_max, "], got ",
+                                  mc.window));
     }
     if (!windows.insert(mc.window).second) {
       return Invalid(f + ".window",
@@ -232,13 +233,14 @@ absl::Status ModelConfig::Validate() const {
       }
     }
     if (mc.draws < 1) {
-      return Invalid(f + ".draws", absl::StrCat("must be >= 1, got ", mc.draws));
+      return Invalid(f + ".draws",
+                     absl::StrCat("must be >= 1, got ", mc.draws));
     }
     for (size_t k = 0; k < mc.unobserved.size(); ++k) {
       if (!names.contains(mc.unobserved[k])) {
-        return Invalid(absl::StrCat(f, ".unobserved[", k, "]"),
-                       absl::StrCat("unknown modality '", mc.unobserved[k],
-                                    "'"));
+        return Invalid(
+            absl::StrCat(f, ".unobserved[", k, "]"),
+            absl::StrCat("unknown modality '", mc.unobserved[k], "'"));
       }
     }
     for (const auto& [name, stats] : mc.modalities) {

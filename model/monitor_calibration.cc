@@ -22,8 +22,7 @@ AnomalySpec NewestFrameSpec(const ModelConfig& config, int num_timesteps,
                             std::vector<float> values,
                             std::vector<uint8_t> available,
                             const std::vector<bool>& score,
-                            std::vector<int> levels, int draws,
-                            uint64_t seed) {
+                            std::vector<int> levels, int draws, uint64_t seed) {
   const int M = config.num_modalities();
   AnomalySpec spec;
   spec.num_timesteps = num_timesteps;
@@ -118,9 +117,9 @@ absl::StatusOr<std::vector<MonitorCalibration>> CalibrateMonitor(
       }
     }
     if (ends.empty()) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          "no episode has ", w, " frames: nothing to calibrate window ", w,
-          " on"));
+      return absl::FailedPreconditionError(
+          absl::StrCat("no episode has ", w,
+                       " frames: nothing to calibrate window ", w, " on"));
     }
     if (ends.size() > static_cast<size_t>(options.max_frames)) {
       std::vector<std::pair<size_t, int>> picked;
@@ -166,10 +165,9 @@ absl::StatusOr<std::vector<MonitorCalibration>> CalibrateMonitor(
     }
     for (int m = 0; m < M; ++m) {
       if (scores[m].size() < 2) continue;
-      MDF_ASSIGN_OR_RETURN(
-          ScoreCalibration c,
-          ScoreCalibration::FromScores(std::move(scores[m]),
-                                       options.num_quantiles));
+      MDF_ASSIGN_OR_RETURN(ScoreCalibration c,
+                           ScoreCalibration::FromScores(std::move(scores[m]),
+                                                        options.num_quantiles));
       cal.modalities.emplace(config.modalities[m].name, std::move(c));
     }
     cal.source = options.source;

@@ -49,9 +49,9 @@ struct MonitorCalibrationOptions {
   int draws = 0;            // 0 = config anomaly.draws.
   // Modalities treated as unobserved in every window (e.g. "pcd_full").
   std::vector<std::string> unobserved;
-  int stride = 1;          // Frames between scored frames of an episode, >= 1.
-  int max_frames = 4000;   // Scored frames per window length (evenly
-                           // subsampled beyond that), >= 2.
+  int stride = 1;           // Frames between scored frames of an episode, >= 1.
+  int max_frames = 4000;    // Scored frames per window length (evenly
+                            // subsampled beyond that), >= 2.
   int num_quantiles = 201;  // Stored per modality, >= 2.
   uint64_t seed = 0;        // Noise draws: frame j uses seed + j.
   nlohmann::json source = nlohmann::json::object();  // Copied into results.

@@ -103,9 +103,9 @@ absl::Status ScoreCalibration::Validate(const std::string& field) const {
                    absl::StrCat("must be finite and > 0, got ", std));
   }
   if (quantiles.size() < 2) {
-    return Invalid(field + ".quantiles",
-                   absl::StrCat("must hold >= 2 values, got ",
-                                quantiles.size()));
+    return Invalid(
+        field + ".quantiles",
+        absl::StrCat("must hold >= 2 values, got ", quantiles.size()));
   }
   for (size_t i = 0; i < quantiles.size(); ++i) {
     if (!std::isfinite(quantiles[i])) {
@@ -121,10 +121,8 @@ absl::Status ScoreCalibration::Validate(const std::string& field) const {
 }
 
 json ScoreCalibration::ToJson() const {
-  return {{"count", count},
-          {"mean", mean},
-          {"std", std},
-          {"quantiles", quantiles}};
+  return {
+      {"count", count}, {"mean", mean}, {"std", std}, {"quantiles", quantiles}};
 }
 
 absl::StatusOr<ScoreCalibration> ScoreCalibration::FromJson(
@@ -143,9 +141,8 @@ absl::StatusOr<ScoreCalibration> ScoreCalibration::FromJson(
 json MonitorCalibration::ToJson() const {
   json mods = json::object();
   for (const auto& [name, c] : modalities) mods[name] = c.ToJson();
-  return {{"window", window},       {"levels", levels},
-          {"draws", draws},         {"unobserved", unobserved},
-          {"modalities", mods},     {"source", source}};
+  return {{"window", window},         {"levels", levels},   {"draws", draws},
+          {"unobserved", unobserved}, {"modalities", mods}, {"source", source}};
 }
 
 absl::StatusOr<MonitorCalibration> MonitorCalibration::FromJson(
@@ -175,7 +172,8 @@ absl::StatusOr<MonitorCalibration> MonitorCalibration::FromJson(
   }
   if (c.levels.empty()) return Invalid(field + ".levels", "must not be empty");
   if (c.draws < 1) {
-    return Invalid(field + ".draws", absl::StrCat("must be >= 1, got ", c.draws));
+    return Invalid(field + ".draws",
+                   absl::StrCat("must be >= 1, got ", c.draws));
   }
   if (!c.source.is_object()) {
     return Invalid(field + ".source", "must be a JSON object");

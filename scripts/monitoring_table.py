@@ -6,7 +6,7 @@ Usage:
   scripts/monitoring_table.py [--json out.json] REPORT.json [REPORT.json ...]
   scripts/monitoring_table.py --pick-episode REPORT.json
 
-Reports are grouped by their injection kind (options.monitoring.injection);
+Reports (.json, or .json.xz / .json.gz) are grouped by their injection kind (options.monitoring.injection);
 several reports of one kind (parallel clients) are pooled. Per kind:
   detection rate        detected / injected episodes (the disturbance happened
                         before the episode ended); a detection is the first
@@ -27,13 +27,17 @@ it (reports need --record_scores, the default).
 Standard library only.
 """
 import argparse
+import gzip
 import json
+import lzma
 import statistics
 import sys
 
 
 def load(path):
-    with open(path) as f:
+    opener = (lzma.open if path.endswith(".xz") else
+              gzip.open if path.endswith(".gz") else open)
+    with opener(path, "rt") as f:
         report = json.load(f)
     mon = report.get("options", {}).get("monitoring")
     if mon is None:

@@ -237,8 +237,8 @@ ServerMetrics::ModalityMetrics& ServerMetrics::Modality(
   return modality_cache_.emplace(name, m).first->second;
 }
 
-void ServerMetrics::ObserveAnomalyScore(const std::string& modality,
-                                        double raw, std::optional<double> z) {
+void ServerMetrics::ObserveAnomalyScore(const std::string& modality, double raw,
+                                        std::optional<double> z) {
   ModalityMetrics m;
   {
     absl::MutexLock lock(&mu_);

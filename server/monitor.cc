@@ -32,9 +32,8 @@ std::string WindowList(const ModelConfig& config) {
 }  // namespace
 
 absl::StatusOr<MonitorSettings> ResolveMonitoring(
-    const Model& model, const mdf::v1::MonitoringOptions& options,
-    int history, const std::vector<bool>& absent, int max_batch_windows,
-    uint64_t seed) {
+    const Model& model, const mdf::v1::MonitoringOptions& options, int history,
+    const std::vector<bool>& absent, int max_batch_windows, uint64_t seed) {
   const ModelConfig& config = model.config();
   const int M = config.num_modalities();
   MonitorSettings s;
@@ -50,14 +49,14 @@ absl::StatusOr<MonitorSettings> ResolveMonitoring(
     const std::string field = absl::StrCat("modalities[", i, "]");
     absl::StatusOr<int> m = config.ModalityIndex(options.modalities(i));
     if (!m.ok()) {
-      return Invalid(field,
-                     absl::StrCat("unknown modality '", options.modalities(i),
-                                  "' (modalities: ",
-                                  absl::StrJoin(s.names, ", "), ")"));
+      return Invalid(
+          field,
+          absl::StrCat("unknown modality '", options.modalities(i),
+                       "' (modalities: ", absl::StrJoin(s.names, ", "), ")"));
     }
     if (s.score[*m]) {
-      return Invalid(field, absl::StrCat("'", options.modalities(i),
-                                         "' is listed twice"));
+      return Invalid(
+          field, absl::StrCat("'", options.modalities(i), "' is listed twice"));
     }
     if (*m < static_cast<int>(absent.size()) && absent[*m]) {
       return Invalid(field, absl::StrCat("'", options.modalities(i),
@@ -75,27 +74,26 @@ absl::StatusOr<MonitorSettings> ResolveMonitoring(
   }
   s.alert_threshold = options.has_alert_threshold() ? options.alert_threshold()
                                                     : kDefaultAlertThreshold;
-  s.clear_threshold = options.has_clear_threshold()
-                          ? options.clear_threshold()
-                          : std::min(kDefaultClearThreshold,
-                                     s.alert_threshold - 1.0);
+  s.clear_threshold =
+      options.has_clear_threshold()
+          ? options.clear_threshold()
+          : std::min(kDefaultClearThreshold, s.alert_threshold - 1.0);
   if (!(s.clear_threshold < s.alert_threshold)) {
     return Invalid("clear_threshold",
-                   absl::StrCat("must be < alert_threshold ",
-                                s.alert_threshold, " (hysteresis), got ",
-                                s.clear_threshold));
+                   absl::StrCat("must be < alert_threshold ", s.alert_threshold,
+                                " (hysteresis), got ", s.clear_threshold));
   }
   if (options.raise_frames() < 0 || options.raise_frames() > kMaxRunFrames) {
-    return Invalid("raise_frames",
-                   absl::StrCat("must be in [0, ", kMaxRunFrames,
-                                "] (0 = default ", kDefaultRaiseFrames,
-                                "), got ", options.raise_frames()));
+    return Invalid(
+        "raise_frames",
+        absl::StrCat("must be in [0, ", kMaxRunFrames, "] (0 = default ",
+                     kDefaultRaiseFrames, "), got ", options.raise_frames()));
   }
   if (options.clear_frames() < 0 || options.clear_frames() > kMaxRunFrames) {
-    return Invalid("clear_frames",
-                   absl::StrCat("must be in [0, ", kMaxRunFrames,
-                                "] (0 = default ", kDefaultClearFrames,
-                                "), got ", options.clear_frames()));
+    return Invalid(
+        "clear_frames",
+        absl::StrCat("must be in [0, ", kMaxRunFrames, "] (0 = default ",
+                     kDefaultClearFrames, "), got ", options.clear_frames()));
   }
   s.raise_frames =
       options.raise_frames() > 0 ? options.raise_frames() : kDefaultRaiseFrames;
@@ -108,8 +106,9 @@ absl::StatusOr<MonitorSettings> ResolveMonitoring(
   if (full == nullptr &&
       (options.has_alert_threshold() || options.has_clear_threshold())) {
     return absl::FailedPreconditionError(absl::StrCat(
-        kField, ".alert_threshold: the model has no monitor calibration for "
-                "history ",
+        kField,
+        ".alert_threshold: the model has no monitor calibration for "
+        "history ",
         history, " (calibrated windows: ", WindowList(config),
         "); run `mdf_train calibrate --history ", history,
         "` or leave the thresholds unset for raw scores"));

@@ -65,7 +65,7 @@ struct MonitorSettings {
   int raise_frames = kDefaultRaiseFrames;
   int clear_frames = kDefaultClearFrames;
   uint64_t seed = 0;
-  int max_windows_per_step = 0;  // AnomalySpec::max_windows_per_step.
+  int max_windows_per_step = 0;      // AnomalySpec::max_windows_per_step.
   std::vector<std::string> names;    // Modality names (model order).
   mdf::v1::MonitoringStatus status;  // SessionStarted.monitoring.
 };
@@ -80,9 +80,8 @@ struct MonitorSettings {
 // `history` (run `mdf_train calibrate --history <h>`). `seed` is the
 // server-chosen seed used when options.seed is unset.
 absl::StatusOr<MonitorSettings> ResolveMonitoring(
-    const Model& model, const mdf::v1::MonitoringOptions& options,
-    int history, const std::vector<bool>& absent, int max_batch_windows,
-    uint64_t seed);
+    const Model& model, const mdf::v1::MonitoringOptions& options, int history,
+    const std::vector<bool>& absent, int max_batch_windows, uint64_t seed);
 
 // Hysteresis of one modality's alert. Not anomalous → raised after
 // `raise_frames` consecutive frames with z >= alert_threshold; raised →
@@ -90,8 +89,8 @@ absl::StatusOr<MonitorSettings> ResolveMonitoring(
 // A frame without a z-score (NaN) does not count and does not break a run.
 class AlertTracker {
  public:
-  AlertTracker(double alert_threshold, double clear_threshold,
-               int raise_frames, int clear_frames);
+  AlertTracker(double alert_threshold, double clear_threshold, int raise_frames,
+               int clear_frames);
 
   struct Transition {
     bool raised = false;  // false = cleared.

@@ -106,15 +106,13 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
       config.control_rate_hz > 0 ? 1.0 / config.control_rate_hz : 0.1;
   session->robot_id_ = options.robot_id();
   if (core->metrics() != nullptr) core->metrics()->AddSessions(1);
-  spdlog::info(
-      "session {} opened (robot '{}', model {} v{}, h={} H={}{})",
-      session->id_, session->robot_id_, session->served_->name,
-      session->served_->version, options.history(), options.horizon(),
-      session->monitor_ == nullptr
-          ? ""
-          : session->monitor_->settings().status.calibrated()
-                ? ", monitored"
-                : ", monitored (uncalibrated: raw scores, no alerts)");
+  spdlog::info("session {} opened (robot '{}', model {} v{}, h={} H={}{})",
+               session->id_, session->robot_id_, session->served_->name,
+               session->served_->version, options.history(), options.horizon(),
+               session->monitor_ == nullptr ? ""
+               : session->monitor_->settings().status.calibrated()
+                   ? ", monitored"
+                   : ", monitored (uncalibrated: raw scores, no alerts)");
   return session;
 }
 
@@ -134,7 +132,8 @@ mdf::v1::SessionStarted ControlSession::started() const {
   mdf::v1::SessionStarted s;
   s.set_session_id(id_);
   *s.mutable_model_info() = served_->info;
-  if (monitor_ != nullptr) *s.mutable_monitoring() = monitor_->settings().status;
+  if (monitor_ != nullptr)
+    *s.mutable_monitoring() = monitor_->settings().status;
   return s;
 }
 
@@ -280,7 +279,8 @@ void ControlSession::Process() {
       if (static_cast<int>(history_.size()) > window_.history) {
         history_.pop_front();
       }
-      if (monitor_ != nullptr) scored.emplace_back(history_.begin(), history_.end());
+      if (monitor_ != nullptr)
+        scored.emplace_back(history_.begin(), history_.end());
     }
     window.assign(history_.begin(), history_.end());
   }

@@ -171,10 +171,9 @@ bool ApplyInjection(const InjectionOptions& injection, uint64_t seed, int step,
   const double yaw = M_PI * unit(rng);
   Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();
   const Eigen::Vector3d hole = cell.world().HoleFrame().translation();
-  pose.translation() =
-      Eigen::Vector3d(hole.x() + distance * std::cos(bearing),
-                      hole.y() + distance * std::sin(bearing),
-                      injection.distractor_half_extents.z());
+  pose.translation() = Eigen::Vector3d(hole.x() + distance * std::cos(bearing),
+                                       hole.y() + distance * std::sin(bearing),
+                                       injection.distractor_half_extents.z());
   pose.linear() = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).matrix();
   cell.world().AddDistractorBox(injection.distractor_half_extents, pose);
   return true;
@@ -228,8 +227,8 @@ class ClosedLoopRunner::Episode {
         cell_(std::move(cell)),
         stream_(std::move(stream)),
         rng_(seed ^ 0x9E3779B97F4A7C15ull),
-        period_ns_(static_cast<int64_t>(
-            std::llround(1e9 / cell_config.policy_hz))),
+        period_ns_(
+            static_cast<int64_t>(std::llround(1e9 / cell_config.policy_hz))),
         monitored_(options.session.has_monitoring()) {
     result_.seed = seed;
     result_.monitored = monitored_;
@@ -338,8 +337,8 @@ void ClosedLoopRunner::Episode::OnScores(const mdf::v1::FrameScores& scores) {
     r.onset_step = static_cast<int>(a.onset_timestamp_ns() / period_ns_);
     r.z_score = a.z_score();
     r.latency_s = latency;
-    r.before_injection = result_.injection_step < 0 ||
-                         step <= result_.injection_step;
+    r.before_injection =
+        result_.injection_step < 0 || step <= result_.injection_step;
     result_.alerts.push_back(r);
     if (r.raised && !reacting_) alert_pending_ = true;
   }
@@ -350,7 +349,8 @@ absl::Status ClosedLoopRunner::Episode::Await(uint64_t seq,
   bool got_chunk = chunk == nullptr;
   const int limit = 4 * options_.max_wait_chunks;
   for (int i = 0; i < limit; ++i) {
-    const bool got_scores = !monitored_ || (have_scores_ && scored_through_ >= seq);
+    const bool got_scores =
+        !monitored_ || (have_scores_ && scored_through_ >= seq);
     if (got_chunk && got_scores) return absl::OkStatus();
     absl::StatusOr<mdf::v1::ControlResponse> next = stream_->ReadResponse();
     if (!next.ok()) break;
@@ -448,8 +448,7 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::Episode::Run() {
     MDF_ASSIGN_OR_RETURN(bool abandon, React());
     if (abandon) continue;
 
-    const int n =
-        std::min<int>(options_.execute_actions, chunk.actions_size());
+    const int n = std::min<int>(options_.execute_actions, chunk.actions_size());
     for (int i = 0; i < n && !cell_->done(); ++i) {
       const auto& values = chunk.actions(i).values();
       if (values.size() != 6) {
@@ -589,7 +588,8 @@ Summary Summarize(const std::vector<EpisodeResult>& results) {
     delays_s.push_back(r.detection_delay_s);
   }
   if (s.injected > 0) s.detection_rate = double(s.detected) / s.injected;
-  if (s.detected > 0) s.attribution_accuracy = double(s.attributed) / s.detected;
+  if (s.detected > 0)
+    s.attribution_accuracy = double(s.attributed) / s.detected;
   if (s.monitored > 0) {
     s.false_alerts_per_episode = double(s.false_alerts) / s.monitored;
   }
@@ -605,36 +605,35 @@ namespace {
 nlohmann::json MonitoringJson(const EpisodeResult& r, bool with_scores) {
   nlohmann::json alerts = nlohmann::json::array();
   for (const AlertRecord& a : r.alerts) {
-    alerts.push_back({{"modality", a.modality},
-                      {"transition", a.raised ? "raised" : "cleared"},
-                      {"step", a.step},
-                      {"frame_seq", a.frame_seq},
-                      {"onset_step", a.onset_step},
-                      {"z_score", a.z_score},
-                      {"latency_s", a.latency_s},
-                      {"before_injection", a.before_injection},
-                      {"steps_after_injection",
-                       r.injection_step >= 0
-                           ? nlohmann::json(a.step - r.injection_step)
-                           : nlohmann::json(nullptr)}});
+    alerts.push_back(
+        {{"modality", a.modality},
+         {"transition", a.raised ? "raised" : "cleared"},
+         {"step", a.step},
+         {"frame_seq", a.frame_seq},
+         {"onset_step", a.onset_step},
+         {"z_score", a.z_score},
+         {"latency_s", a.latency_s},
+         {"before_injection", a.before_injection},
+         {"steps_after_injection",
+          r.injection_step >= 0 ? nlohmann::json(a.step - r.injection_step)
+                                : nlohmann::json(nullptr)}});
   }
-  nlohmann::json j = {
-      {"injection", InjectionKindName(r.injection)},
-      {"injection_step",
-       r.injection_step >= 0 ? nlohmann::json(r.injection_step)
-                             : nlohmann::json(nullptr)},
-      {"alerts", alerts},
-      {"detected", r.detected},
-      {"detection_modality", r.detection_modality},
-      {"detection_delay_steps", r.detection_delay_steps},
-      {"detection_delay_s", r.detection_delay_s},
-      {"false_alerts", r.false_alerts},
-      {"late_alerts", r.late_alerts},
-      {"frames_scored", r.scores.size()},
-      {"frames_unscored", r.frames_unscored},
-      {"reaction", r.reaction},
-      {"reaction_step", r.reaction_step},
-      {"back_off_rise_m", r.back_off_rise_m}};
+  nlohmann::json j = {{"injection", InjectionKindName(r.injection)},
+                      {"injection_step", r.injection_step >= 0
+                                             ? nlohmann::json(r.injection_step)
+                                             : nlohmann::json(nullptr)},
+                      {"alerts", alerts},
+                      {"detected", r.detected},
+                      {"detection_modality", r.detection_modality},
+                      {"detection_delay_steps", r.detection_delay_steps},
+                      {"detection_delay_s", r.detection_delay_s},
+                      {"false_alerts", r.false_alerts},
+                      {"late_alerts", r.late_alerts},
+                      {"frames_scored", r.scores.size()},
+                      {"frames_unscored", r.frames_unscored},
+                      {"reaction", r.reaction},
+                      {"reaction_step", r.reaction_step},
+                      {"back_off_rise_m", r.back_off_rise_m}};
   if (with_scores) {
     nlohmann::json scores = nlohmann::json::array();
     auto finite = [](double v) {

@@ -99,12 +99,12 @@ struct MonitorClientOptions {
 struct ClosedLoopOptions {
   // history, horizon, mode, sampling, absent, monitoring (set = monitored).
   mdf::v1::SessionOptions session;
-  int execute_actions = 4;          // actions executed per chunk, >= 1
+  int execute_actions = 4;  // actions executed per chunk, >= 1
   CloudCorruption corruption;
   int max_wait_chunks = 64;  // chunks read while waiting for the decision one
   InjectionOptions injection;
   MonitorClientOptions monitor;
-  bool trace = false;        // record EpisodeResult::trace
+  bool trace = false;  // record EpisodeResult::trace
 };
 
 // Applies the disturbance due at control step `step` (call before executing
@@ -116,12 +116,12 @@ bool ApplyInjection(const InjectionOptions& injection, uint64_t seed, int step,
 // One alert transition as the robot received it.
 struct AlertRecord {
   std::string modality;
-  bool raised = false;      // false = cleared
-  int step = 0;             // control step of the frame that completed it
+  bool raised = false;  // false = cleared
+  int step = 0;         // control step of the frame that completed it
   uint64_t frame_seq = 0;
-  int onset_step = 0;       // first frame of the run that caused it
+  int onset_step = 0;  // first frame of the run that caused it
   double z_score = 0.0;
-  double latency_s = 0.0;   // wall: that frame sent → its scores received
+  double latency_s = 0.0;  // wall: that frame sent → its scores received
   bool before_injection = false;  // frame observed before the disturbance
 };
 

@@ -148,9 +148,8 @@ int main(int argc, char** argv) {
 
   if (absl::GetFlag(FLAGS_monitor)) {
     mdf::v1::MonitoringOptions* m = session.mutable_monitoring();
-    for (absl::string_view name :
-         absl::StrSplit(absl::GetFlag(FLAGS_monitor_modalities), ',',
-                        absl::SkipEmpty())) {
+    for (absl::string_view name : absl::StrSplit(
+             absl::GetFlag(FLAGS_monitor_modalities), ',', absl::SkipEmpty())) {
       m->add_modalities(std::string(name));
     }
     if (auto v = absl::GetFlag(FLAGS_alert_threshold)) {
@@ -187,7 +186,8 @@ int main(int argc, char** argv) {
       spdlog::error("--distractor_half_extents_m must be x,y,z > 0 (m)");
       return 2;
     }
-    options.injection.distractor_half_extents = Eigen::Vector3d(v[0], v[1], v[2]);
+    options.injection.distractor_half_extents =
+        Eigen::Vector3d(v[0], v[1], v[2]);
   }
   const std::string on_alert = absl::GetFlag(FLAGS_on_alert);
   if (on_alert == "stop") {
@@ -230,8 +230,8 @@ int main(int argc, char** argv) {
       std::string alerts;
       for (const mdf::sim::AlertRecord& a : r->alerts) {
         if (!a.raised) continue;
-        alerts += absl::StrCat(alerts.empty() ? "" : ", ", a.modality, "@",
-                               a.step);
+        alerts +=
+            absl::StrCat(alerts.empty() ? "" : ", ", a.modality, "@", a.step);
       }
       std::printf(
           "    monitor: %s at step %d; alerts [%s]; %s%s%s\n",
@@ -245,10 +245,10 @@ int main(int argc, char** argv) {
           r->false_alerts > 0
               ? absl::StrCat(", ", r->false_alerts, " false").c_str()
               : "",
-          r->reaction.empty() ? ""
-                              : absl::StrCat(", ", r->reaction, " at step ",
-                                             r->reaction_step)
-                                    .c_str());
+          r->reaction.empty()
+              ? ""
+              : absl::StrCat(", ", r->reaction, " at step ", r->reaction_step)
+                    .c_str());
     }
     std::fflush(stdout);
     results.push_back(*std::move(r));

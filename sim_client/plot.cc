@@ -171,16 +171,16 @@ void DrawText(RgbImage& image, int x, int y, const std::string& text, Rgb color,
               int scale) {
   const auto& font = Font();
   for (size_t i = 0; i < text.size(); ++i) {
-    const char ch = static_cast<char>(
-        std::toupper(static_cast<unsigned char>(text[i])));
+    const char ch =
+        static_cast<char>(std::toupper(static_cast<unsigned char>(text[i])));
     auto it = font.find(ch);
     if (it == font.end()) it = font.find('?');
     const int gx = x + static_cast<int>(i) * 6 * scale;
     for (int r = 0; r < 7; ++r) {
       for (int c = 0; c < 5; ++c) {
         if (it->second[r][c] != '#') continue;
-        FillRect(image, gx + c * scale, y + r * scale, gx + c * scale + scale - 1,
-                 y + r * scale + scale - 1, color);
+        FillRect(image, gx + c * scale, y + r * scale,
+                 gx + c * scale + scale - 1, y + r * scale + scale - 1, color);
       }
     }
   }
@@ -195,7 +195,7 @@ RgbImage RenderLinePlot(const PlotSpec& spec, int width, int height,
   const int ts = std::max(1, text_scale);
   const int glyph_h = 7 * ts;
   const int left = 12 * ts * 6 / 2 + 4 * ts, right = 16;
-  const int top = 3 * glyph_h, bottom = 4 * glyph_h;
+  const int top = 3 * glyph_h, bottom = 6 * glyph_h;
   const int px0 = left, px1 = width - right, py0 = top, py1 = height - bottom;
   auto ty = [&](double y) { return spec.symlog_y ? Symlog(y) : y; };
 
@@ -227,24 +227,22 @@ RgbImage RenderLinePlot(const PlotSpec& spec, int width, int height,
   ylo -= ypad;
   yhi += ypad;
   auto sx = [&](double x) {
-    return px0 + static_cast<int>(std::lround((x - xlo) / (xhi - xlo) *
-                                              (px1 - px0)));
+    return px0 +
+           static_cast<int>(std::lround((x - xlo) / (xhi - xlo) * (px1 - px0)));
   };
   auto sy = [&](double y) {  // y already transformed
-    return py1 - static_cast<int>(std::lround((y - ylo) / (yhi - ylo) *
-                                              (py1 - py0)));
+    return py1 -
+           static_cast<int>(std::lround((y - ylo) / (yhi - ylo) * (py1 - py0)));
   };
 
   const Rgb black = {0, 0, 0}, grid = {225, 225, 225}, gray = {90, 90, 90};
   // Grid and ticks.
-  const double ylo_data = spec.symlog_y
-                              ? (ylo >= 0 ? std::pow(10, ylo) - 1
-                                          : 1 - std::pow(10, -ylo))
-                              : ylo;
-  const double yhi_data = spec.symlog_y
-                              ? (yhi >= 0 ? std::pow(10, yhi) - 1
-                                          : 1 - std::pow(10, -yhi))
-                              : yhi;
+  const double ylo_data = spec.symlog_y ? (ylo >= 0 ? std::pow(10, ylo) - 1
+                                                    : 1 - std::pow(10, -ylo))
+                                        : ylo;
+  const double yhi_data = spec.symlog_y ? (yhi >= 0 ? std::pow(10, yhi) - 1
+                                                    : 1 - std::pow(10, -yhi))
+                                        : yhi;
   for (double t : spec.symlog_y ? SymlogTicks(ylo_data, yhi_data)
                                 : LinearTicks(ylo, yhi)) {
     const int y = sy(ty(t));
@@ -277,7 +275,10 @@ RgbImage RenderLinePlot(const PlotSpec& spec, int width, int height,
     const int x = sx(m.value);
     Line(img, x, py0, x, py1, m.color, m.dashed ? 6 : 0);
     if (!m.label.empty()) {
-      DrawText(img, x + 3 * ts, py0 + 2 * ts + label_row++ * (glyph_h + 2 * ts),
+      const int w = TextWidth(m.label, ts);
+      // Right of the line, or left of it near the right edge.
+      const int lx = x + 3 * ts + w <= px1 ? x + 3 * ts : x - 3 * ts - w;
+      DrawText(img, lx, py0 + 2 * ts + label_row++ * (glyph_h + 2 * ts),
                m.label, m.color, ts);
     }
   }
@@ -311,21 +312,13 @@ RgbImage RenderLinePlot(const PlotSpec& spec, int width, int height,
   DrawText(img, (px0 + px1 - TextWidth(spec.x_label, ts)) / 2,
            py1 + 2 * glyph_h, spec.x_label, black, ts);
   DrawText(img, 2 * ts, py0 - glyph_h - 3 * ts, spec.y_label, black, ts);
-  // Legend, top right inside the plot.
-  int legend_w = 0;
+  // Legend: one row under the x-axis label.
+  int lx = px0;
+  const int ly = py1 + 7 * glyph_h / 2 + glyph_h;
   for (const PlotSeries& s : spec.series) {
-    legend_w = std::max(legend_w, TextWidth(s.label, ts));
-  }
-  const int lx0 = px1 - legend_w - 16 * ts, row = glyph_h + 3 * ts;
-  int ly0 = py0 + 4 * ts;
-  if (!spec.series.empty()) {
-    FillRect(img, lx0 - 3 * ts, ly0 - 3 * ts, px1 - 3 * ts,
-             ly0 + row * static_cast<int>(spec.series.size()), {250, 250, 250});
-  }
-  for (const PlotSeries& s : spec.series) {
-    FillRect(img, lx0, ly0 + 2 * ts, lx0 + 8 * ts, ly0 + 4 * ts, s.color);
-    DrawText(img, lx0 + 11 * ts, ly0, s.label, black, ts);
-    ly0 += row;
+    FillRect(img, lx, ly + 2 * ts, lx + 8 * ts, ly + 4 * ts, s.color);
+    DrawText(img, lx + 11 * ts, ly, s.label, black, ts);
+    lx += 11 * ts + TextWidth(s.label, ts) + 8 * ts;
   }
   return img;
 }

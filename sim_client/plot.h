@@ -30,7 +30,7 @@ struct PlotSeries {
 struct PlotMarker {
   double value = 0.0;  // x for vertical markers, y for horizontal ones.
   Rgb color = {0, 0, 0};
-  std::string label;   // Drawn next to the line; may be empty.
+  std::string label;  // Drawn next to the line; may be empty.
   bool dashed = false;
 };
 
@@ -54,12 +54,12 @@ struct PlotSpec {
 // ranges cover every finite value and marker. Text uses the 5x7 font, scaled
 // by `text_scale` (1 = 5x7 pixels per glyph); unknown characters draw as
 // '?'.
-RgbImage RenderLinePlot(const PlotSpec& spec, int width = 960,
-                        int height = 540, int text_scale = 2);
+RgbImage RenderLinePlot(const PlotSpec& spec, int width = 960, int height = 540,
+                        int text_scale = 2);
 
 // Draws `text` with its top-left corner at (x, y).
-void DrawText(RgbImage& image, int x, int y, const std::string& text,
-              Rgb color, int scale);
+void DrawText(RgbImage& image, int x, int y, const std::string& text, Rgb color,
+              int scale);
 // Pixel width of `text` at `scale`.
 int TextWidth(const std::string& text, int scale);
 

@@ -31,10 +31,10 @@ absl::StatusOr<PlotSpec> EpisodeScorePlot(const nlohmann::json& report,
   }
   const nlohmann::json& ep = report["episodes"][options.episode];
   if (!ep.contains("monitoring") || !ep["monitoring"].contains("scores")) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "episode ", options.episode,
-        " has no recorded scores (run mdf_sim_client --monitor "
-        "--record_scores)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("episode ", options.episode,
+                     " has no recorded scores (run mdf_sim_client --monitor "
+                     "--record_scores)"));
   }
   const nlohmann::json& mon = ep["monitoring"];
   PlotSpec spec;
@@ -76,7 +76,8 @@ absl::StatusOr<PlotSpec> EpisodeScorePlot(const nlohmann::json& report,
   }
   if (!options.raw) {
     double threshold = 5.0;  // Server default.
-    if (report.contains("options") && report["options"].contains("monitoring")) {
+    if (report.contains("options") &&
+        report["options"].contains("monitoring")) {
       const nlohmann::json& t =
           report["options"]["monitoring"]["alert_threshold"];
       if (t.is_number()) threshold = t.get<double>();
@@ -98,8 +99,7 @@ absl::StatusOr<PlotSpec> EpisodeScorePlot(const nlohmann::json& report,
       }
     }
     if (std::isfinite(y)) {
-      spec.points.push_back(
-          {step, y, ModalityColor(a.value("modality", ""))});
+      spec.points.push_back({step, y, ModalityColor(a.value("modality", ""))});
     }
     spec.vertical.push_back({step, ModalityColor(a.value("modality", "")),
                              absl::StrCat("alert ", a.value("modality", "")),

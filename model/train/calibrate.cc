@@ -72,7 +72,8 @@ absl::StatusOr<FeatureSequence> FeaturizeEpisode(const Model& model,
     const FloatArray& a = it->second;
     const std::string array = absl::StrCat("obs/", mc.name);
     if (mc.kind == ModalityKind::kPointCloud) {
-      if (a.shape.size() != 3 || a.shape[1] != mc.num_points || a.shape[2] != 3) {
+      if (a.shape.size() != 3 || a.shape[1] != mc.num_points ||
+          a.shape[2] != 3) {
         return Invalid(e, array,
                        absl::StrCat("must be [L, ", mc.num_points,
                                     ", 3] (the model's point count)"));
@@ -88,9 +89,9 @@ absl::StatusOr<FeatureSequence> FeaturizeEpisode(const Model& model,
       }
     } else {
       if (a.row_size() != mc.raw_dim) {
-        return Invalid(e, array,
-                       absl::StrCat("has ", a.row_size(), " dims, expected ",
-                                    mc.raw_dim));
+        return Invalid(
+            e, array,
+            absl::StrCat("has ", a.row_size(), " dims, expected ", mc.raw_dim));
       }
       for (int64_t i = 0; i < L; ++i) {
         std::span<const float> raw(&a.data[i * mc.raw_dim], mc.raw_dim);
@@ -151,15 +152,14 @@ absl::StatusOr<CalibrateReport> CalibrateModelFile(
   mo.source["episodes"] = report.episodes;
   mo.source["frames"] = report.frames;
   mo.source["tool"] = "mdf_train calibrate";
-  spdlog::info("calibrate: {} episodes, {} frames, windows {}",
-               report.episodes, report.frames, nlohmann::json(mo.windows).dump());
+  spdlog::info("calibrate: {} episodes, {} frames, windows {}", report.episodes,
+               report.frames, nlohmann::json(mo.windows).dump());
   MDF_ASSIGN_OR_RETURN(report.calibrations,
                        CalibrateMonitor(*model, sequences, mo));
   for (const MonitorCalibration& c : report.calibrations) {
-    std::erase_if(config.monitor_calibration,
-                  [&](const MonitorCalibration& old) {
-                    return old.window == c.window;
-                  });
+    std::erase_if(
+        config.monitor_calibration,
+        [&](const MonitorCalibration& old) { return old.window == c.window; });
     config.monitor_calibration.push_back(c);
   }
   std::sort(config.monitor_calibration.begin(),

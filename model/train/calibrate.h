@@ -41,8 +41,8 @@ struct CalibrateOptions {
 };
 
 struct CalibrateReport {
-  int episodes = 0;  // Episodes featurized.
-  int frames = 0;    // Frames featurized.
+  int episodes = 0;                              // Episodes featurized.
+  int frames = 0;                                // Frames featurized.
   std::vector<MonitorCalibration> calibrations;  // New ones, window order.
   std::string out_path;
 };

@@ -12,8 +12,8 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
-#include "absl/strings/str_cat.h"
 #include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
@@ -184,13 +184,12 @@ absl::Status Run(const std::string& command) {
     MDF_ASSIGN_OR_RETURN(o.monitor.levels,
                          ParseInts(absl::GetFlag(FLAGS_levels), "levels"));
     o.monitor.draws = absl::GetFlag(FLAGS_draws);
-    o.monitor.unobserved = absl::StrSplit(absl::GetFlag(FLAGS_unobserved), ',',
-                                          absl::SkipEmpty());
+    o.monitor.unobserved =
+        absl::StrSplit(absl::GetFlag(FLAGS_unobserved), ',', absl::SkipEmpty());
     o.monitor.stride = absl::GetFlag(FLAGS_stride);
     o.monitor.max_frames = absl::GetFlag(FLAGS_max_frames);
     o.monitor.seed = absl::GetFlag(FLAGS_seed);
-    MDF_ASSIGN_OR_RETURN(const auto report,
-                         mdf::train::CalibrateModelFile(o));
+    MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::CalibrateModelFile(o));
     for (const mdf::MonitorCalibration& c : report.calibrations) {
       for (const auto& [name, stats] : c.modalities) {
         spdlog::info(
@@ -259,9 +258,9 @@ absl::Status Run(const std::string& command) {
                  report.seconds);
     return absl::OkStatus();
   }
-  return absl::InvalidArgumentError(absl::StrCat(
-      "unknown command '", command,
-      "' (synth | ae | mdf | golden | calibrate; --help)"));
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown command '", command,
+                   "' (synth | ae | mdf | golden | calibrate; --help)"));
 }
 
 }  // namespace

@@ -46,8 +46,8 @@ TEST_F(MonitorCalibrationTest, NewestFrameSpecScoresOnlyTheLastFrame) {
   std::vector<bool> score(M_, true);
   score[0] = false;  // And modality 0 is not monitored.
   const AnomalySpec spec =
-      NewestFrameSpec(c, 3, std::vector<float>(3 * D_, 0.5f), available,
-                      score, {10, 100}, 2, 9);
+      NewestFrameSpec(c, 3, std::vector<float>(3 * D_, 0.5f), available, score,
+                      {10, 100}, 2, 9);
   for (int cell = 0; cell < 3 * M_; ++cell) {
     const bool want = cell >= 2 * M_ && cell != 2 * M_ && cell != 2 * M_ + 1;
     EXPECT_EQ(spec.scored[cell] != 0, want) << cell;
@@ -144,14 +144,14 @@ TEST_F(MonitorCalibrationTest, SubsamplesToMaxFramesAndRejectsBadOptions) {
   bad([](auto& b) { b.max_frames = 1; }, "max_frames");
   std::vector<FeatureSequence> broken = seqs;
   broken[0].observed.pop_back();
-  EXPECT_THAT(CalibrateMonitor(*model_, broken, o),
-              StatusIs(absl::StatusCode::kInvalidArgument,
-                       HasSubstr("sequences[0]")));
+  EXPECT_THAT(
+      CalibrateMonitor(*model_, broken, o),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("sequences[0]")));
   std::vector<FeatureSequence> short_seq = {
       RandomSequence(model_->config(), 1, 4)};
-  EXPECT_THAT(CalibrateMonitor(*model_, short_seq, o),
-              StatusIs(absl::StatusCode::kFailedPrecondition,
-                       HasSubstr("window 2")));
+  EXPECT_THAT(
+      CalibrateMonitor(*model_, short_seq, o),
+      StatusIs(absl::StatusCode::kFailedPrecondition, HasSubstr("window 2")));
 }
 
 }  // namespace

@@ -37,7 +37,7 @@ TEST(ScoreCalibrationTest, ExceedanceIsAConformalPValue) {
   for (int i = 0; i <= 100; ++i) scores.push_back(i);
   const ScoreCalibration c = *ScoreCalibration::FromScores(scores, 101);
   const double n = 101;
-  EXPECT_DOUBLE_EQ(c.Exceedance(-5.0), 1.0);             // Below all.
+  EXPECT_DOUBLE_EQ(c.Exceedance(-5.0), 1.0);              // Below all.
   EXPECT_DOUBLE_EQ(c.Exceedance(1000.0), 1.0 / (n + 1));  // Above all.
   // Median: half of the nominal scores are at least as large.
   EXPECT_THAT(c.Exceedance(50.0), DoubleNear((1 + n * 0.5) / (n + 1), 1e-9));
@@ -66,12 +66,12 @@ TEST(ScoreCalibrationTest, GaussianTailMatchesTheEmpiricalFraction) {
 TEST(ScoreCalibrationTest, RejectsTooFewOrNonFiniteScores) {
   EXPECT_THAT(ScoreCalibration::FromScores({1.0}),
               StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("2")));
-  EXPECT_THAT(ScoreCalibration::FromScores({1.0, NAN}),
-              StatusIs(absl::StatusCode::kInvalidArgument,
-                       HasSubstr("not finite")));
-  EXPECT_THAT(ScoreCalibration::FromScores({1.0, 2.0}, 1),
-              StatusIs(absl::StatusCode::kInvalidArgument,
-                       HasSubstr("num_quantiles")));
+  EXPECT_THAT(
+      ScoreCalibration::FromScores({1.0, NAN}),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("not finite")));
+  EXPECT_THAT(
+      ScoreCalibration::FromScores({1.0, 2.0}, 1),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("num_quantiles")));
 }
 
 MonitorCalibration SomeCalibration() {
@@ -132,8 +132,9 @@ TEST(MonitorCalibrationTest, ValidateNamesTheBadField) {
   ModelConfig c = TinyConfig();
   c.monitor_calibration.push_back(SomeCalibration());
   c.monitor_calibration[0].window = 99;
-  EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,
-                                     HasSubstr("monitor_calibration[0].window")));
+  EXPECT_THAT(c.Validate(),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("monitor_calibration[0].window")));
   c.monitor_calibration[0] = SomeCalibration();
   c.monitor_calibration[0].levels = {0};
   EXPECT_THAT(c.Validate(),
@@ -149,8 +150,9 @@ TEST(MonitorCalibrationTest, ValidateNamesTheBadField) {
   c.monitor_calibration[0].modalities["wrench"].quantiles = {3, 1};
   EXPECT_THAT(
       c.Validate(),
-      StatusIs(absl::StatusCode::kInvalidArgument,
-               HasSubstr("monitor_calibration[0].modalities.wrench.quantiles[1]")));
+      StatusIs(
+          absl::StatusCode::kInvalidArgument,
+          HasSubstr("monitor_calibration[0].modalities.wrench.quantiles[1]")));
   c.monitor_calibration[0] = SomeCalibration();
   c.monitor_calibration.push_back(SomeCalibration());
   EXPECT_THAT(c.Validate(), StatusIs(absl::StatusCode::kInvalidArgument,

@@ -196,9 +196,9 @@ TEST(FrameScoreBuilderTest, ReportsRawZExceedanceAndAlerts) {
   r.num_timesteps = 2;
   r.num_modalities = 5;
   r.scores.assign(10, kNaN);
-  r.scores[5 + 0] = 0.3;                                // pcd_partial (raw)
-  r.scores[5 + 2] = wrench.mean + 10 * wrench.std;      // wrench, z = 10
-  r.scores[5 + 4] = 1.0;                                // reward, z = 0
+  r.scores[5 + 0] = 0.3;                            // pcd_partial (raw)
+  r.scores[5 + 2] = wrench.mean + 10 * wrench.std;  // wrench, z = 10
+  r.scores[5 + 4] = 1.0;                            // reward, z = 0
   mdf::v1::FrameScores f = builder.Build(r, 2, 42, 4200);
   EXPECT_EQ(f.frame_seq(), 42u);
   EXPECT_EQ(f.timestamp_ns(), 4200);

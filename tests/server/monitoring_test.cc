@@ -36,8 +36,8 @@ using ::testing::HasSubstr;
 using testing::TestFrame;
 using testing::TestServer;
 
-using Stream = grpc::ClientReaderWriter<mdf::v1::ControlRequest,
-                                        mdf::v1::ControlResponse>;
+using Stream =
+    grpc::ClientReaderWriter<mdf::v1::ControlRequest, mdf::v1::ControlResponse>;
 
 constexpr int kHistory = 3;
 
@@ -86,7 +86,8 @@ TensorMap LinearDenoiserWeights(const ModelConfig& c) {
   zero("mdf.out_proj.weight");
   zero("mdf.out_proj.bias");
   const float sigma = kC * std::sqrt(2.0f / d);  // LayerNorm std of h.
-  for (int i = 0; i < D; ++i) w.at("mdf.out_proj.weight").data[i * d + i] = sigma;
+  for (int i = 0; i < D; ++i)
+    w.at("mdf.out_proj.weight").data[i * d + i] = sigma;
   return w;
 }
 
@@ -386,8 +387,7 @@ TEST_F(MonitoringTest, ScoreHistogramsAndAlertsAreScrapedByModality) {
   EXPECT_EQ(m["mdf_anomaly_z_score_count{modality=\"pcd_partial\"}"], 6);
   // Three pushed frames score far beyond z = 100; three nominal ones below 8.
   EXPECT_EQ(m["mdf_anomaly_z_score_bucket{modality=\"wrench\",le=\"8\"}"], 3);
-  EXPECT_EQ(m["mdf_anomaly_z_score_bucket{modality=\"wrench\",le=\"100\"}"],
-            3);
+  EXPECT_EQ(m["mdf_anomaly_z_score_bucket{modality=\"wrench\",le=\"100\"}"], 3);
   EXPECT_EQ(m["mdf_scoring_latency_seconds_count"], 6);
 }
 

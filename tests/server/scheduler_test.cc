@@ -178,8 +178,7 @@ TEST_F(SchedulerTest, SplitAnomalySweepSharesForwardPassesWithSampling) {
     Done sampled, scored;
     EXPECT_THAT(scheduler.Submit(model_, sample, {}, sampled.Callback()),
                 IsOk());
-    EXPECT_THAT(scheduler.Submit(model_, score, {}, scored.Callback()),
-                IsOk());
+    EXPECT_THAT(scheduler.Submit(model_, score, {}, scored.Callback()), IsOk());
     sampled.notification.WaitForNotification();
     scored.notification.WaitForNotification();
     EXPECT_THAT(sampled.status, IsOk());

@@ -11,8 +11,8 @@
 // would with a trained model.
 #include <cmath>
 #include <cstdlib>
-#include <fstream>
 #include <filesystem>
+#include <fstream>
 #include <memory>
 #include <random>
 
@@ -102,7 +102,8 @@ TensorMap LinearDenoiserWeights(const ModelConfig& c) {
   zero("mdf.out_proj.weight");
   zero("mdf.out_proj.bias");
   const float sigma = kC * std::sqrt(2.0f / d);
-  for (int i = 0; i < D; ++i) w.at("mdf.out_proj.weight").data[i * d + i] = sigma;
+  for (int i = 0; i < D; ++i)
+    w.at("mdf.out_proj.weight").data[i * d + i] = sigma;
   return w;
 }
 
@@ -144,8 +145,8 @@ class MonitoringLoopTest : public ::testing::Test {
     ASSERT_THAT(model, IsOk());
     FeatureSequence seq;
     for (const mdf::v1::Frame& frame : frames) {
-      auto f = serving::EncodeFrame(**model, frame, "frame",
-                                    serving::FrameRules{});
+      auto f =
+          serving::EncodeFrame(**model, frame, "frame", serving::FrameRules{});
       ASSERT_THAT(f, IsOk());
       for (int m = 0; m < c.num_modalities(); ++m) {
         std::vector<float> v(c.modalities[m].feature_dim, 0.0f);
@@ -272,8 +273,8 @@ TEST_F(MonitoringLoopTest, PushIsDetectedInTheWrenchWithinAFewSteps) {
   EXPECT_DOUBLE_EQ(r->detection_delay_s, r->detection_delay_steps / 10.0);
   EXPECT_TRUE(r->reaction.empty());  // on_alert = continue
 
-  const nlohmann::json report = ReportJson(Options(InjectionKind::kPush), {*r},
-                                           Summarize({*r}));
+  const nlohmann::json report =
+      ReportJson(Options(InjectionKind::kPush), {*r}, Summarize({*r}));
   if (const char* dump = std::getenv("MDF_DUMP_REPORT")) {
     std::ofstream(dump) << report.dump(1);
   }

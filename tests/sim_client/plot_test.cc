@@ -19,17 +19,21 @@ nlohmann::json Report() {
   nlohmann::json scores = nlohmann::json::array();
   for (int step = 0; step < 30; ++step) {
     const bool pushed = step > 10 && step < 20;
-    scores.push_back({{"step", step},
-                      {"z", {{"wrench", pushed ? 400.0 : 0.5 * std::sin(step)},
-                             {"pcd_partial", nullptr}}},
-                      {"raw", {{"wrench", pushed ? 2.0 : 0.01},
-                               {"pcd_partial", 0.02}}}});
+    scores.push_back(
+        {{"step", step},
+         {"z",
+          {{"wrench", pushed ? 400.0 : 0.5 * std::sin(step)},
+           {"pcd_partial", nullptr}}},
+         {"raw", {{"wrench", pushed ? 2.0 : 0.01}, {"pcd_partial", 0.02}}}});
   }
-  nlohmann::json alerts = nlohmann::json::array(
-      {{{"modality", "wrench"}, {"transition", "raised"}, {"step", 11},
-        {"z_score", 400.0}},
-       {{"modality", "wrench"}, {"transition", "cleared"}, {"step", 22},
-        {"z_score", 0.1}}});
+  nlohmann::json alerts = nlohmann::json::array({{{"modality", "wrench"},
+                                                  {"transition", "raised"},
+                                                  {"step", 11},
+                                                  {"z_score", 400.0}},
+                                                 {{"modality", "wrench"},
+                                                  {"transition", "cleared"},
+                                                  {"step", 22},
+                                                  {"z_score", 0.1}}});
   nlohmann::json ep = {{"seed", 7},
                        {"monitoring",
                         {{"injection", "push"},
@@ -93,14 +97,14 @@ TEST(ScorePlotTest, RendersLinesInTheModalityColours) {
 TEST(ScorePlotTest, MissingEpisodeOrScoresIsAnError) {
   ScorePlotOptions o;
   o.episode = 3;
-  EXPECT_THAT(EpisodeScorePlot(Report(), o),
-              StatusIs(absl::StatusCode::kInvalidArgument,
-                       HasSubstr("no episode 3")));
+  EXPECT_THAT(
+      EpisodeScorePlot(Report(), o),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("no episode 3")));
   nlohmann::json r = Report();
   r["episodes"][0].erase("monitoring");
-  EXPECT_THAT(EpisodeScorePlot(r, {}),
-              StatusIs(absl::StatusCode::kInvalidArgument,
-                       HasSubstr("--monitor")));
+  EXPECT_THAT(
+      EpisodeScorePlot(r, {}),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("--monitor")));
 }
 
 }  // namespace

@@ -23,8 +23,7 @@ using ::mdf::testing::StatusIs;
 using ::testing::HasSubstr;
 
 std::string Temp(const std::string& name) {
-  return absl::StrCat(::testing::TempDir(), "/calibrate_", getpid(), "_",
-                      name);
+  return absl::StrCat(::testing::TempDir(), "/calibrate_", getpid(), "_", name);
 }
 
 // The synthetic dataset's modalities with a tiny transformer.
@@ -46,8 +45,12 @@ ModelConfig SynthModelConfig() {
     m.std.assign(dim, 1.0f);
     return m;
   };
-  c.modalities = {cloud,         full,           vec("wrench", 6),
-                  vec("action", 6), vec("proprio", 16), vec("reward", 1)};
+  c.modalities = {cloud,
+                  full,
+                  vec("wrench", 6),
+                  vec("action", 6),
+                  vec("proprio", 16),
+                  vec("reward", 1)};
   return c;
 }
 
@@ -122,8 +125,9 @@ TEST_F(CalibrateTest, FeaturizeFollowsTheTrainingTokenConventions) {
                   e.obs.at("wrench").data[3 * 6 + 2]);
   // Clouds go through the model's encoder, like a session's frames.
   auto latent = (*model)->EncodeCloud(
-      0, std::span<const float>(&e.obs.at("pcd_partial").data[5 * 512 * 3],
-                                512 * 3),
+      0,
+      std::span<const float>(&e.obs.at("pcd_partial").data[5 * 512 * 3],
+                             512 * 3),
       512);
   ASSERT_THAT(latent, IsOk());
   EXPECT_FLOAT_EQ(seq->features[5 * D + 3], (*latent)[3]);
@@ -188,9 +192,9 @@ TEST_F(CalibrateTest, ErrorsNameTheProblem) {
   o.split = "valid";
   o.include_failures = false;
   o.monitor.windows = {11};
-  EXPECT_THAT(CalibrateModelFile(o),
-              StatusIs(absl::StatusCode::kInvalidArgument,
-                       HasSubstr("windows[0]")));
+  EXPECT_THAT(
+      CalibrateModelFile(o),
+      StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("windows[0]")));
   o = Options();
   o.data_path = Temp("missing.h5");
   EXPECT_FALSE(CalibrateModelFile(o).ok());
