@@ -15,6 +15,7 @@ mdf_add_library(mdf_serving
     raw_cloud.cc
     request_builder.cc
     serving_core.cc
+    monitor.cc
     session.cc
   DEPS
     mdf_model mdf_pointcloud mdf_proto mdf_common
