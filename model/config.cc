@@ -327,6 +327,8 @@ nlohmann::json ModelConfig::ToJson() const {
   j["anomaly"] = {{"levels", anomaly.levels}, {"draws", anomaly.draws}};
   j["default_sampling_steps"] = default_sampling_steps;
   j["control_rate_hz"] = control_rate_hz;
+  j["policy_past_actions"] =
+      policy_conditions_on_past_actions ? "condition" : "discard";
   j["env"] = env;
   j["provenance"] = provenance;
   if (!monitor_calibration.empty()) {
@@ -419,6 +421,15 @@ absl::StatusOr<ModelConfig> ModelConfig::FromJson(const nlohmann::json& j) {
   MDF_RETURN_IF_ERROR(
       Get(j, "", "default_sampling_steps", &c.default_sampling_steps));
   MDF_RETURN_IF_ERROR(Get(j, "", "control_rate_hz", &c.control_rate_hz));
+  if (j.contains("policy_past_actions")) {
+    const json& p = j["policy_past_actions"];
+    if (!p.is_string() || (p.get<std::string>() != "condition" &&
+                           p.get<std::string>() != "discard")) {
+      return Invalid("policy_past_actions",
+                     "must be \"condition\" or \"discard\"");
+    }
+    c.policy_conditions_on_past_actions = p.get<std::string>() == "condition";
+  }
   if (j.contains("env")) c.env = j["env"];
   if (j.contains("provenance")) c.provenance = j["provenance"];
   AdoptLegacyPreprocessing(c);

@@ -18,6 +18,7 @@
 //                    "preprocessing"*: {PreprocessParams JSON}}],
 //    "anomaly": {"levels": [], "draws"},
 //    "default_sampling_steps", "control_rate_hz",
+//    "policy_past_actions"*: "condition" | "discard",
 //    "env"*: {}, "provenance"*: {},
 //    "monitor_calibration"*: [{"window", "levels", "draws", "unobserved",
 //                              "modalities": {name: {"count", "mean", "std",
@@ -129,8 +130,16 @@ struct ModelConfig {
   ScheduleConfig schedule;
   std::vector<ModalityConfig> modalities;  // Model (token) order.
   AnomalyConfig anomaly;
-  int default_sampling_steps = 50;                       // DDIM steps, 1..K.
-  double control_rate_hz = 10.0;                         // > 0.
+  int default_sampling_steps = 50;  // DDIM steps, 1..K.
+  double control_rate_hz = 10.0;    // > 0.
+  // Policy mode (SampleActions, StreamControl): whether the history's
+  // executed actions are condition cells ("condition", the default, and what
+  // files without the key get) or discarded ("discard"). A model trained
+  // with the history actions discarded (`mdf_train mdf
+  // --discard_past_actions`) must be served that way: with them clean it
+  // would copy the last action instead of reading the observations (the
+  // copycat problem of behaviour cloning, RESULTS.md).
+  bool policy_conditions_on_past_actions = true;
   nlohmann::json env = nlohmann::json::object();         // Task/env config.
   nlohmann::json provenance = nlohmann::json::object();  // Training info.
   // Live-monitoring score calibrations, at most one per window length

@@ -1,5 +1,6 @@
 #include "server/request_builder.h"
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstring>
@@ -301,6 +302,12 @@ struct Window {
   }
   void SetRole(int t, int m, CellRole role) { spec.roles[t * M + m] = role; }
   CellRole role(int t, int m) const { return spec.roles[t * M + m]; }
+  // Back to discard, values cleared: as if the frame never carried the cell.
+  void Discard(int t, int m) {
+    std::fill_n(spec.values.begin() + t * D + config.feature_offset(m),
+                config.modalities[m].feature_dim, 0.0f);
+    SetRole(t, m, CellRole::kDiscard);
+  }
   void Condition(int t, int m, std::span<const float> feature) {
     std::copy(feature.begin(), feature.end(),
               spec.values.begin() + t * D + config.feature_offset(m));
@@ -424,6 +431,11 @@ absl::StatusOr<SampleSpec> BuildPolicySpec(const Model& model,
   const int h = window.history;
   Window w(config, h + window.horizon);
   w.ConditionFrames(frames.first(h));
+  if (!config.policy_conditions_on_past_actions) {
+    // Trained with the history's actions discarded (model/config.h): serve
+    // it the same way, whatever the frames carry.
+    for (int t = 0; t < h; ++t) w.Discard(t, action);
+  }
   for (int t = h; t < w.T; ++t) {
     for (int m = 0; m < w.M; ++m) {
       const bool target =

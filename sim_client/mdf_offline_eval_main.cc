@@ -34,6 +34,13 @@ ABSL_FLAG(int, history, 2, "state: observed frames per estimate");
 ABSL_FLAG(int, steps, 0, "state, policy: DDIM steps (0 = model default)");
 ABSL_FLAG(int, horizon, 8, "policy: actions per chunk");
 ABSL_FLAG(bool, estimate_state, true, "policy: also sample history pcd_full");
+ABSL_FLAG(int, max_start, 0,
+          "policy: windows start in frames [1, N] (the approach); 0 = "
+          "anywhere");
+ABSL_FLAG(
+    std::string, drop, "",
+    "policy: frame fields left out (pcd_partial,wrench,proprio,action), an "
+    "ablation");
 ABSL_FLAG(std::string, figure, "", "state: PNG of partial / estimate / truth");
 ABSL_FLAG(double, timeout_s, 60.0, "per-call deadline (s)");
 ABSL_FLAG(std::string, log_level, "info", "spdlog level");
@@ -113,6 +120,8 @@ int main(int argc, char** argv) {
     o.horizon = absl::GetFlag(FLAGS_horizon);
     o.steps = absl::GetFlag(FLAGS_steps);
     o.estimate_state = absl::GetFlag(FLAGS_estimate_state);
+    o.max_start = absl::GetFlag(FLAGS_max_start);
+    o.drop = absl::StrSplit(absl::GetFlag(FLAGS_drop), ',', absl::SkipEmpty());
     report = mdf::sim::RunPolicyEval(**client, episodes, o);
     if (report.ok()) std::printf("%s\n", report->dump(2).c_str());
   } else {

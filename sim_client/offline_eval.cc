@@ -494,6 +494,14 @@ absl::StatusOr<nlohmann::json> RunPolicyEval(
   std::vector<const EpisodeRecord*> usable;
   std::vector<double> mean(6, 0.0);
   double n_actions = 0;
+  for (const std::string& d : o.drop) {
+    if (d != "pcd_partial" && d != "wrench" && d != "proprio" &&
+        d != "action") {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy eval: cannot drop '", d,
+                       "' (pcd_partial, wrench, proprio or action)"));
+    }
+  }
   for (const EpisodeRecord& e : episodes) {
     if (e.length >= h + H) usable.push_back(&e);
     for (size_t i = 0; i < e.actions.size(); ++i) mean[i % 6] += e.actions[i];
@@ -507,12 +515,26 @@ absl::StatusOr<nlohmann::json> RunPolicyEval(
   // Squared errors: [first action | whole chunk] × [model | mean] × [pos|rot].
   double se[2][2][2] = {};
   double count[2] = {0, 0};
+  // First action, lateral (x, y): model vs expert, and the expert's spread.
+  double lateral_se = 0.0, lateral_mean_se = 0.0;
+  std::vector<double> truth_xy, model_xy;
   for (int w = 0; w < o.windows; ++w) {
     const EpisodeRecord& e = *usable[w % usable.size()];
-    std::uniform_int_distribution<int> start_d(1, e.length - h - H + 1);
+    const int last_start = e.length - h - H + 1;
+    std::uniform_int_distribution<int> start_d(
+        1, o.max_start > 0 ? std::min(o.max_start, last_start) : last_start);
     const int start = start_d(rng);
     MDF_ASSIGN_OR_RETURN(std::vector<mdf::v1::Frame> frames,
                          DemoWindow(e, start, h, /*with_full=*/false));
+    for (mdf::v1::Frame& f : frames) {
+      for (const std::string& d : o.drop) {
+        if (d == "pcd_partial") f.clear_pcd_partial();
+        if (d == "wrench") f.clear_wrench();
+        if (d == "proprio") f.clear_proprio();
+        if (d == "action") f.clear_action();
+        if (d == "action") f.clear_action();
+      }
+    }
     mdf::v1::SampleActionsRequest req;
     for (const auto& f : frames) *req.add_history() = f;
     req.set_horizon(H);
@@ -539,8 +561,28 @@ absl::StatusOr<nlohmann::json> RunPolicyEval(
         }
       }
       count[1] += 1;
-      if (k == 0) count[0] += 1;
+      if (k == 0) {
+        count[0] += 1;
+        for (int d = 0; d < 2; ++d) {
+          const double m = resp.actions(0).values(d);
+          lateral_se += (m - truth[d]) * (m - truth[d]);
+          lateral_mean_se += (mean[d] - truth[d]) * (mean[d] - truth[d]);
+          truth_xy.push_back(truth[d]);
+          model_xy.push_back(m);
+        }
+      }
     }
+  }
+  // R² of the model's lateral first action against the expert's, about the
+  // expert's own mean over these windows.
+  double truth_mean[2] = {0, 0};
+  for (size_t i = 0; i < truth_xy.size(); ++i) truth_mean[i % 2] += truth_xy[i];
+  for (double& m : truth_mean) m /= std::max<size_t>(1, truth_xy.size() / 2);
+  double ss_res = 0.0, ss_tot = 0.0;
+  for (size_t i = 0; i < truth_xy.size(); ++i) {
+    ss_res += (model_xy[i] - truth_xy[i]) * (model_xy[i] - truth_xy[i]);
+    ss_tot +=
+        (truth_xy[i] - truth_mean[i % 2]) * (truth_xy[i] - truth_mean[i % 2]);
   }
   auto rmse = [&](int scope, int who, int part) {
     return 1e3 * std::sqrt(se[scope][who][part] / (3 * count[scope]));
@@ -553,7 +595,15 @@ absl::StatusOr<nlohmann::json> RunPolicyEval(
         {"mean_action_pos_rmse_mm", rmse(scope, 1, 0)},
         {"mean_action_rot_rmse_mrad", rmse(scope, 1, 1)}};
   }
+  r["first_action"]["model_lateral_rmse_mm"] =
+      1e3 * std::sqrt(lateral_se / (2 * count[0]));
+  r["first_action"]["mean_action_lateral_rmse_mm"] =
+      1e3 * std::sqrt(lateral_mean_se / (2 * count[0]));
+  r["first_action"]["model_lateral_r2"] =
+      ss_tot > 0 ? 1.0 - ss_res / ss_tot : 0.0;
   r["options"] = {{"windows", o.windows},
+                  {"max_start", o.max_start},
+                  {"drop", o.drop},
                   {"history", h},
                   {"horizon", H},
                   {"steps", o.steps},

@@ -96,12 +96,21 @@ struct PolicyEvalOptions {
   int steps = 0;  // DDIM steps (0 = model default)
   bool estimate_state = true;
   uint64_t seed = 0;
+  // Window starts uniform in [1, max_start] (the approach phase, where the
+  // expert closes the lateral offset); 0 = anywhere in the episode.
+  int max_start = 0;
+  // Frame fields cleared before sending ("pcd_partial", "wrench",
+  // "proprio", "action" = the history's executed actions): an ablation that
+  // shows how much the sample depends on them.
+  std::vector<std::string> drop;
 };
 
 // Open-loop action error on recorded demos: SampleActions on h demo frames
 // vs the actions the expert executed next. JSON: RMSE of the first action
 // (position mm, rotation mrad) and of the whole chunk, next to predicting
-// the demos' mean action.
+// the demos' mean action; for the first action also the lateral (x, y) RMSE
+// and the R² of the model's lateral action against the expert's (1 = the
+// model moves where the expert moved, 0 = no better than the mean).
 absl::StatusOr<nlohmann::json> RunPolicyEval(
     client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
     const PolicyEvalOptions& options);

@@ -5,7 +5,7 @@
 #   mdf_train       torch modules, DDIM/anomaly in torch, import/export,
 #                   trainer, torch forward for the benchmark
 #   mdf_calibrate   monitor-score calibration from demos (no torch)
-#   mdf_train_cli   the `mdf_train` executable (synth | ae | mdf | calibrate)
+#   mdf_train_cli   the `mdf_train` executable (synth | ae | mdf | calibrate | probe)
 find_package(HDF5 COMPONENTS C QUIET)
 if(NOT HDF5_FOUND)
   message(WARNING "model/train: libhdf5 not found (apt libhdf5-dev); "
@@ -27,14 +27,20 @@ mdf_add_library(mdf_calibrate
   DEPS mdf_model mdf_train_data mdf_common absl::status absl::statusor
        absl::strings)
 
+# `mdf_train probe`: linear probe of a cloud latent (HDF5 + engine, no torch).
+mdf_add_library(mdf_probe
+  SOURCES probe.cc
+  DEPS mdf_model mdf_train_data mdf_common absl::status absl::statusor
+       absl::strings Eigen3::Eigen)
+
 # Translation units that include torch take ~30 s each: keep them few.
 mdf_add_library(mdf_train
-  SOURCES torch_modules.cc trainer.cc golden.cc torch_forward.cc
+  SOURCES torch_modules.cc trainer.cc level_sampler.cc golden.cc torch_forward.cc
   DEPS mdf_model mdf_train_data mdf_common absl::status absl::statusor
        absl::strings absl::str_format ${TORCH_LIBRARIES})
 
 mdf_add_executable(mdf_train_cli
   SOURCES mdf_train_main.cc
-  DEPS mdf_train mdf_calibrate mdf_train_data mdf_common absl::flags absl::flags_parse
+  DEPS mdf_train mdf_calibrate mdf_probe mdf_train_data mdf_common absl::flags absl::flags_parse
        absl::flags_usage absl::strings)
 set_target_properties(mdf_train_cli PROPERTIES OUTPUT_NAME mdf_train)

@@ -19,6 +19,7 @@
 #include "common/status_macros.h"
 #include "model/train/calibrate.h"
 #include "model/train/golden.h"
+#include "model/train/probe.h"
 #include "model/train/synth.h"
 #include "model/train/trainer.h"
 
@@ -73,6 +74,16 @@ ABSL_FLAG(int, noise_hidden_dim, 64, "mdf: level-embedding MLP width E.");
 ABSL_FLAG(std::string, level_sampler, "iid",
           "mdf: 'iid' (MDF, per-cell uniform levels) or 'binary' (baseline: "
           "clean observations, future actions at one level).");
+ABSL_FLAG(double, policy_window_fraction, 0.0,
+          "mdf (iid sampler): share of windows drawn with the policy's "
+          "inference blocks (clean history, future actions targets, future "
+          "observations discarded); 0 = the paper's i.i.d. sampler only.");
+ABSL_FLAG(int, policy_max_history, 2,
+          "mdf: longest history of those policy windows.");
+ABSL_FLAG(bool, discard_past_actions, false,
+          "mdf: history actions discarded in policy windows and the binary "
+          "sampler, and by the server in policy mode (model file key "
+          "policy_past_actions).");
 ABSL_FLAG(double, short_window_fraction, 0.2,
           "mdf: fraction of windows shorter than t_max.");
 ABSL_FLAG(int, sampling_steps, 50, "mdf: default DDIM steps in the file.");
@@ -204,6 +215,25 @@ absl::Status Run(const std::string& command) {
                  report.out_path, report.episodes, report.frames);
     return absl::OkStatus();
   }
+  if (command == "probe") {
+    mdf::train::ProbeOptions o;
+    o.model_path = absl::GetFlag(FLAGS_model);
+    o.data_path = absl::GetFlag(FLAGS_data);
+    MDF_RETURN_IF_ERROR(Require(o.model_path, "model"));
+    MDF_RETURN_IF_ERROR(Require(o.data_path, "data"));
+    o.stride = absl::GetFlag(FLAGS_stride);
+    o.max_episodes = absl::GetFlag(FLAGS_max_episodes);
+    MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::ProbeLatent(o));
+    spdlog::info("probe: hole xy from {} ({} train / {} valid frames)",
+                 o.modality, report.train_frames, report.valid_frames);
+    for (const mdf::train::ProbeFit& f : report.fits) {
+      spdlog::info(
+          "probe: {:<16} dims {:>3}  R2 x {:.3f} y {:.3f}  "
+          "RMSE {:.1f} mm",
+          f.features, f.dims, f.r2_x, f.r2_y, f.rmse_mm);
+    }
+    return absl::OkStatus();
+  }
   mdf::train::SetTorchThreads(absl::GetFlag(FLAGS_threads));
   if (command == "ae") {
     mdf::train::AeOptions o;
@@ -250,6 +280,16 @@ absl::Status Run(const std::string& command) {
           "--level_sampler must be 'iid' or 'binary', got '", sampler, "'"));
     }
     o.short_window_fraction = absl::GetFlag(FLAGS_short_window_fraction);
+    o.policy_window_fraction = absl::GetFlag(FLAGS_policy_window_fraction);
+    o.policy_max_history = absl::GetFlag(FLAGS_policy_max_history);
+    o.discard_past_actions = absl::GetFlag(FLAGS_discard_past_actions);
+    if (o.policy_window_fraction < 0 || o.policy_window_fraction > 1) {
+      return absl::InvalidArgumentError(
+          "--policy_window_fraction must be in [0, 1]");
+    }
+    if (o.policy_max_history < 1) {
+      return absl::InvalidArgumentError("--policy_max_history must be >= 1");
+    }
     o.default_sampling_steps = absl::GetFlag(FLAGS_sampling_steps);
     o.nominal_windows = absl::GetFlag(FLAGS_nominal_windows);
     o.optim = Optim();

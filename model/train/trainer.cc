@@ -36,6 +36,7 @@
 #include "model/safetensors.h"
 #include "model/schedule.h"
 #include "model/train/h5_dataset.h"
+#include "model/train/level_sampler.h"
 #include "model/train/torch_modules.h"
 
 extern "C" void openblas_set_num_threads(int) __attribute__((weak));
@@ -614,43 +615,6 @@ WindowTable BuildWindows(const std::vector<EpisodeFeatures>& eps,
   return w;
 }
 
-// Per-cell levels and loss mask for a batch (the swappable sampler).
-struct LevelDraw {
-  torch::Tensor levels;  // [B, T, M] int64
-  torch::Tensor loss;    // [B, T, M] bool: cells in the loss
-};
-
-LevelDraw DrawLevels(LevelSamplerKind kind, int64_t B, int64_t T, int64_t M,
-                     int K, int action_index, const torch::Tensor& lengths) {
-  LevelDraw d;
-  const torch::Tensor valid_t =
-      torch::arange(T).unsqueeze(0) < lengths.unsqueeze(1);  // [B, T]
-  if (kind == LevelSamplerKind::kIidUniform || action_index < 0) {
-    d.levels = torch::randint(K, {B, T, M}, torch::kInt64);
-    d.loss = valid_t.unsqueeze(2).expand({B, T, M}).clone();
-    return d;
-  }
-  // Binary mask: clean history, future actions at one shared level, future
-  // observations at level K-1 (what inference gives them: discard cells; a
-  // plain diffusion policy never sees future observations).
-  d.levels = torch::zeros({B, T, M}, torch::kInt64);
-  const torch::Tensor split =
-      (torch::rand({B}) * (lengths - 1).to(torch::kFloat32))
-          .floor()
-          .to(torch::kInt64) +
-      1;  // [1, T_b - 1]
-  const torch::Tensor future =
-      (torch::arange(T).unsqueeze(0) >= split.unsqueeze(1)) & valid_t;
-  const torch::Tensor k = torch::randint(K, {B, 1}, torch::kInt64);
-  d.levels.masked_fill_(future.unsqueeze(2).expand({B, T, M}), K - 1);
-  d.levels.select(2, action_index)
-      .copy_(torch::where(future, k.expand({B, T}),
-                          torch::zeros_like(future, torch::kInt64)));
-  d.loss = torch::zeros({B, T, M}, torch::kBool);
-  d.loss.select(2, action_index).copy_(future);
-  return d;
-}
-
 absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   MDF_ASSIGN_OR_RETURN(DatasetEpisodes data, ReadDatasetShards(o.data_path));
   std::vector<Episode> train = std::move(data.train);
@@ -665,6 +629,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   ModelConfig config;
   config.transformer = o.transformer;
   config.default_sampling_steps = o.default_sampling_steps;
+  config.policy_conditions_on_past_actions = !o.discard_past_actions;
   config.env = ParseOrString(data.env_json);
   if (config.env.is_object() && config.env.contains("control_rate_hz") &&
       config.env["control_rate_hz"].is_number()) {
@@ -820,6 +785,15 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
     return (cell * mask).sum() / mask.sum().clamp_min(1.0);
   };
 
+  SamplerSpec sampler;
+  sampler.kind = o.level_sampler;
+  sampler.policy_window_fraction = o.policy_window_fraction;
+  sampler.policy_max_history = o.policy_max_history;
+  sampler.discard_past_actions = o.discard_past_actions;
+  sampler.action_index = action_index;
+  if (auto m = config.ModalityIndex("pcd_full"); m.ok()) {
+    sampler.pcd_full_index = *m;
+  }
   LoopHooks hooks;
   const int64_t B = o.optim.batch_size;
   hooks.train_loss = [&] {
@@ -832,8 +806,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       lengths = torch::where(torch::rand({B}) < o.short_window_fraction,
                              short_len, lengths);
     }
-    const LevelDraw draw =
-        DrawLevels(o.level_sampler, B, T, M, K, action_index, lengths);
+    const LevelDraw draw = DrawLevels(sampler, B, T, M, K, lengths);
     return batch_loss(net->mdf, tw, starts, lengths, draw,
                       torch::randn({B, T, D}));
   };
@@ -846,7 +819,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
     v_starts = vw.starts.index_select(
         0, torch::linspace(0, vw.starts.size(0) - 1, nv).to(torch::kInt64));
     v_lengths = torch::full({nv}, T, torch::kInt64);
-    v_draw = DrawLevels(o.level_sampler, nv, T, M, K, action_index, v_lengths);
+    v_draw = DrawLevels(sampler, nv, T, M, K, v_lengths);
     v_eps = torch::randn({nv, T, D});
   }
   hooks.valid_loss = [&]() -> double {
@@ -898,6 +871,9 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
                             ? "iid_uniform"
                             : "binary_mask"},
       {"short_window_fraction", o.short_window_fraction},
+      {"policy_window_fraction", o.policy_window_fraction},
+      {"policy_max_history", o.policy_max_history},
+      {"discard_past_actions", o.discard_past_actions},
       {"weights", "ema"},
       {"train_loss", report.train_loss},
       {"valid_loss", std::isfinite(report.valid_loss)

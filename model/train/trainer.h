@@ -87,6 +87,20 @@ struct MdfOptions {
                                          "action",      "proprio",  "reward"};
   TransformerConfig transformer;
   LevelSamplerKind level_sampler = LevelSamplerKind::kIidUniform;
+  // i.i.d. sampler only: this fraction of the windows of every batch gets
+  // the policy's inference blocks instead (DESIGN.md §1 "policy"): history
+  // observations clean (length uniform in [1, min(policy_max_history,
+  // T_b - 1)]), future actions at one shared uniform level, history pcd_full
+  // at that level too (state estimation), future observations and rewards at
+  // K-1; only the target cells are in the loss. 0 = the paper's sampler.
+  double policy_window_fraction = 0.0;
+  int policy_max_history = 2;
+  // Policy windows and the binary sampler: the history's executed actions at
+  // K-1 (discarded, not in the loss) instead of clean. Recorded in the file
+  // (ModelConfig::policy_conditions_on_past_actions = false) so the server
+  // discards them too. Without it a policy learns to repeat the last action
+  // (the demos' actions are smooth) and never reads the point cloud.
+  bool discard_past_actions = false;
   // Fraction of training windows shorter than t_max (uniform in
   // [2, t_max - 1]), so every T <= t_max is seen.
   double short_window_fraction = 0.2;

@@ -87,6 +87,26 @@ TEST(ModelConfigTest, FromJsonNamesMissingKey) {
                        HasSubstr("modalities[0].mean has the wrong type")));
 }
 
+TEST(ModelConfigTest, PolicyPastActionsRoundTripsAndDefaultsToCondition) {
+  ModelConfig c = TinyConfig();
+  EXPECT_TRUE(c.policy_conditions_on_past_actions);
+  c.policy_conditions_on_past_actions = false;
+  nlohmann::json j = c.ToJson();
+  EXPECT_EQ(j["policy_past_actions"], "discard");
+  absl::StatusOr<ModelConfig> back = ModelConfig::FromJson(j);
+  ASSERT_THAT(back, IsOk());
+  EXPECT_FALSE(back->policy_conditions_on_past_actions);
+  // Files written before the key existed conditioned on past actions.
+  j.erase("policy_past_actions");
+  back = ModelConfig::FromJson(j);
+  ASSERT_THAT(back, IsOk());
+  EXPECT_TRUE(back->policy_conditions_on_past_actions);
+  j["policy_past_actions"] = "ignore";
+  EXPECT_THAT(ModelConfig::FromJson(j),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("policy_past_actions")));
+}
+
 // ---- Camera preprocessing parameters (issue 9) -----------------------------
 
 pointcloud::PreprocessParams CameraParams(int n) {

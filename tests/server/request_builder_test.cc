@@ -66,6 +66,44 @@ TEST_F(RequestBuilderTest, PolicyConditionsHistoryTargetsFutureActions) {
   EXPECT_NEAR(fy, (1.0f - 1.0f) / 3.0f, 1e-6);
 }
 
+TEST_F(RequestBuilderTest, ModelTrainedWithoutPastActionsDiscardsThem) {
+  ModelConfig config = testing::ServingTestConfig();
+  config.policy_conditions_on_past_actions = false;
+  const std::string path =
+      testing::WriteTestModel(dir_.path(), "no_past", 1, 1, config);
+  absl::StatusOr<std::shared_ptr<const Model>> model = Model::Load(path);
+  ASSERT_THAT(model, IsOk());
+  ASSERT_FALSE((*model)->config().policy_conditions_on_past_actions);
+  ServedModel served;
+  served.name = "no_past";
+  served.version = 1;
+  served.model = *model;
+  served.info = MakeModelInfo("no_past", 1, **model);
+
+  mdf::v1::SampleActionsRequest with_actions;
+  for (int t = 0; t < 2; ++t) {
+    *with_actions.add_history() = testing::TestFrame(t);
+  }
+  with_actions.set_horizon(3);
+  with_actions.mutable_sampling()->set_seed(5);
+  mdf::v1::SampleActionsRequest without_actions = with_actions;
+  for (auto& frame : *without_actions.mutable_history()) frame.clear_action();
+  ASSERT_TRUE(with_actions.history(1).has_action());
+
+  absl::StatusOr<SampleSpec> a = BuildSampleActions(served, with_actions);
+  absl::StatusOr<SampleSpec> b = BuildSampleActions(served, without_actions);
+  ASSERT_THAT(a, IsOk());
+  ASSERT_THAT(b, IsOk());
+  // The executed action of frame 1 is sent but discarded; the observations
+  // stay conditions and the future actions targets.
+  EXPECT_EQ(Role(*a, 1, kAction), C::kDiscard);
+  EXPECT_EQ(Role(*a, 1, kWrench), C::kCondition);
+  EXPECT_EQ(Role(*a, 2, kAction), C::kTarget);
+  // Bit-identical to a request whose frames carry no action.
+  EXPECT_EQ(a->roles, b->roles);
+  EXPECT_EQ(a->values, b->values);
+}
+
 TEST_F(RequestBuilderTest, WorldActionAndStateEstimateAddTargets) {
   mdf::v1::SampleActionsRequest request;
   for (int t = 0; t < 2; ++t) *request.add_history() = testing::TestFrame(t);

@@ -17,6 +17,10 @@ if(MDF_BUILD_TRAINING AND TARGET mdf_train_data)
   target_include_directories(h5_dataset_test SYSTEM PRIVATE ${HDF5_INCLUDE_DIRS})
   mdf_add_test(synth_test SOURCES synth_test.cc
     DEPS mdf::mdf_train_data mdf::mdf_common_testing LABELS unit)
+  mdf_add_test(probe_test SOURCES probe_test.cc
+    DEPS mdf::mdf_probe mdf::mdf_train_data mdf::mdf_model
+         mdf::mdf_common_testing
+    LABELS unit)
   mdf_add_test(calibrate_test SOURCES calibrate_test.cc
     DEPS mdf::mdf_calibrate mdf::mdf_train_data mdf::mdf_model
          mdf::mdf_common_testing
@@ -42,5 +46,11 @@ if(MDF_BUILD_TRAINING AND TARGET mdf_train)
   mdf_add_test(trainer_test SOURCES trainer_test.cc
     DEPS mdf::mdf_train mdf::mdf_train_data mdf::mdf_model
          mdf::mdf_common_testing
+    LABELS unit)
+endif()
+
+if(MDF_BUILD_TRAINING AND TARGET mdf_train)
+  mdf_add_test(level_sampler_test SOURCES level_sampler_test.cc
+    DEPS mdf::mdf_train mdf::mdf_common_testing
     LABELS unit)
 endif()

@@ -140,6 +140,23 @@ TEST_F(TrainerTest, BinaryMaskBaselineTrainsWithoutPointClouds) {
   EXPECT_EQ((*model)->config().provenance.at("level_sampler"), "binary_mask");
 }
 
+TEST_F(TrainerTest, PolicyWindowsWithDiscardedPastActionsAreRecorded) {
+  MdfOptions mo = Mdf("", "policy_windows.safetensors");
+  mo.modalities = {"wrench", "action", "proprio", "reward"};
+  mo.policy_window_fraction = 0.5;
+  mo.discard_past_actions = true;
+  auto report = TrainMdf(mo);
+  ASSERT_THAT(report, IsOk());
+  EXPECT_TRUE(std::isfinite(report->valid_loss));
+  auto model = Model::Load(mo.out_path);
+  ASSERT_THAT(model, IsOk());
+  const ModelConfig& c = (*model)->config();
+  // The server reads this and discards history actions in policy mode.
+  EXPECT_FALSE(c.policy_conditions_on_past_actions);
+  EXPECT_EQ(c.provenance.at("policy_window_fraction"), 0.5);
+  EXPECT_EQ(c.provenance.at("discard_past_actions"), true);
+}
+
 TEST_F(TrainerTest, ErrorsNameTheProblem) {
   MdfOptions mo = Mdf("", "err.safetensors");
   EXPECT_THAT(TrainMdf(mo),

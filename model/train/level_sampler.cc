@@ -1,0 +1,74 @@
+#include "model/train/level_sampler.h"
+
+namespace mdf::train {
+namespace {
+
+// Inference-shaped blocks for every row: clean history of `split` frames
+// (history actions clean or at K-1), future actions at one shared level k
+// (+ history pcd_full at k when `with_state`), the rest of the future at
+// K-1. Loss on the target cells only.
+LevelDraw PolicyBlocks(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
+                       int K, const torch::Tensor& split,
+                       const torch::Tensor& valid_t, bool with_state) {
+  LevelDraw d;
+  d.levels = torch::zeros({B, T, M}, torch::kInt64);
+  const torch::Tensor t_idx = torch::arange(T).unsqueeze(0);
+  const torch::Tensor future = (t_idx >= split.unsqueeze(1)) & valid_t;
+  const torch::Tensor history = (t_idx < split.unsqueeze(1)) & valid_t;
+  const torch::Tensor k = torch::randint(K, {B, 1}, torch::kInt64);
+  const torch::Tensor k_bt = k.expand({B, T});
+  const torch::Tensor zeros = torch::zeros({B, T}, torch::kInt64);
+  d.levels.masked_fill_(future.unsqueeze(2).expand({B, T, M}), K - 1);
+  d.levels.select(2, s.action_index)
+      .copy_(torch::where(future, k_bt,
+                          s.discard_past_actions
+                              ? torch::full({B, T}, K - 1, torch::kInt64)
+                              : zeros));
+  d.loss = torch::zeros({B, T, M}, torch::kBool);
+  d.loss.select(2, s.action_index).copy_(future);
+  if (with_state && s.pcd_full_index >= 0) {
+    d.levels.select(2, s.pcd_full_index)
+        .copy_(torch::where(history, k_bt,
+                            torch::full({B, T}, K - 1, torch::kInt64)));
+    d.loss.select(2, s.pcd_full_index).copy_(history);
+  }
+  return d;
+}
+
+}  // namespace
+
+LevelDraw DrawLevels(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
+                     int K, const torch::Tensor& lengths) {
+  const torch::Tensor valid_t =
+      torch::arange(T).unsqueeze(0) < lengths.unsqueeze(1);  // [B, T]
+  if (s.kind == LevelSamplerKind::kBinaryMask && s.action_index >= 0) {
+    // Binary mask: clean history, future actions at one shared level, future
+    // observations at level K-1 (what inference gives them: discard cells; a
+    // plain diffusion policy never sees future observations).
+    const torch::Tensor split =
+        (torch::rand({B}) * (lengths - 1).to(torch::kFloat32))
+            .floor()
+            .to(torch::kInt64) +
+        1;  // [1, T_b - 1]
+    return PolicyBlocks(s, B, T, M, K, split, valid_t, /*with_state=*/false);
+  }
+  LevelDraw d;
+  d.levels = torch::randint(K, {B, T, M}, torch::kInt64);
+  d.loss = valid_t.unsqueeze(2).expand({B, T, M}).clone();
+  if (s.policy_window_fraction <= 0 || s.action_index < 0) return d;
+  // A share of the rows in the policy's inference blocks.
+  const torch::Tensor max_h =
+      torch::clamp_max(lengths - 1, s.policy_max_history).clamp_min(1);
+  const torch::Tensor split =
+      (torch::rand({B}) * max_h.to(torch::kFloat32)).floor().to(torch::kInt64) +
+      1;  // [1, min(max_history, T_b - 1)]
+  const LevelDraw p =
+      PolicyBlocks(s, B, T, M, K, split, valid_t, /*with_state=*/true);
+  const torch::Tensor rows =
+      (torch::rand({B}) < s.policy_window_fraction).view({B, 1, 1});
+  d.levels = torch::where(rows, p.levels, d.levels);
+  d.loss = torch::where(rows, p.loss, d.loss);
+  return d;
+}
+
+}  // namespace mdf::train

@@ -1,0 +1,52 @@
+// Stage-2 noise-level samplers: which level every (timestep, modality) cell
+// of a training window gets, and which cells are in the loss (DESIGN.md §1
+// "Training"; the policy blocks of "Inference = choosing K").
+//
+// Thread-safety: pure functions of torch's global RNG (one training loop per
+// process).
+#ifndef MDF_MODEL_TRAIN_LEVEL_SAMPLER_H_
+#define MDF_MODEL_TRAIN_LEVEL_SAMPLER_H_
+
+#include <torch/torch.h>
+
+#include <cstdint>
+
+#include "model/train/trainer.h"
+
+namespace mdf::train {
+
+// Per-cell levels and loss mask for a batch (the swappable sampler).
+struct LevelDraw {
+  torch::Tensor levels;  // [B, T, M] int64
+  torch::Tensor loss;    // [B, T, M] bool: cells in the loss
+};
+
+// The sampler of one run (MdfOptions fields, with the model's modality
+// indices resolved).
+struct SamplerSpec {
+  LevelSamplerKind kind = LevelSamplerKind::kIidUniform;
+  double policy_window_fraction = 0.0;
+  int policy_max_history = 2;
+  bool discard_past_actions = false;
+  int action_index = -1;    // -1: the model has no action modality.
+  int pcd_full_index = -1;  // -1: no state-estimation target.
+};
+
+// Levels [B, T, M] in {0..K-1} and the loss mask for B windows of T_max =
+// T tokens whose valid lengths are `lengths` [B] (cells past a row's length
+// are never in the loss):
+//  - kIidUniform: every cell i.i.d. uniform; with policy_window_fraction > 0
+//    that share of rows instead gets the policy blocks (history length
+//    uniform in [1, min(policy_max_history, T_b - 1)], history pcd_full a
+//    target at the actions' level);
+//  - kBinaryMask: every row gets the policy blocks with history length
+//    uniform in [1, T_b - 1] and no state-estimation target.
+// Policy blocks: history observations at 0, history actions at 0 (or K-1
+// with discard_past_actions, out of the loss), future actions at one shared
+// uniform level (in the loss), every other future cell at K-1.
+LevelDraw DrawLevels(const SamplerSpec& spec, int64_t B, int64_t T, int64_t M,
+                     int K, const torch::Tensor& lengths);
+
+}  // namespace mdf::train
+
+#endif  // MDF_MODEL_TRAIN_LEVEL_SAMPLER_H_

@@ -1,0 +1,195 @@
+#include "model/train/probe.h"
+
+#include <cmath>
+#include <memory>
+#include <span>
+#include <utility>
+
+#include "Eigen/Dense"
+#include "absl/strings/str_cat.h"
+#include "common/status_macros.h"
+#include "model/model.h"
+#include "model/train/h5_dataset.h"
+
+namespace mdf::train {
+namespace {
+
+// Rows of one split: latent features, partial-cloud centroid, hole xy.
+struct Rows {
+  std::vector<std::vector<float>> latent;
+  std::vector<Eigen::Vector2d> centroid;
+  std::vector<Eigen::Vector2d> hole;
+};
+
+// Mean x, y of the cloud points with z < z_max; false when there is none.
+bool CentroidBelow(const float* xyz, int64_t n, float z_max,
+                   Eigen::Vector2d* out) {
+  Eigen::Vector2d sum = Eigen::Vector2d::Zero();
+  int64_t count = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    if (xyz[3 * i + 2] < z_max) {
+      sum += Eigen::Vector2d(xyz[3 * i], xyz[3 * i + 1]);
+      ++count;
+    }
+  }
+  if (count == 0) return false;
+  *out = sum / static_cast<double>(count);
+  return true;
+}
+
+absl::StatusOr<Rows> Collect(const Model& model, int m,
+                             const std::vector<Episode>& episodes,
+                             const ProbeOptions& o) {
+  Rows rows;
+  const ModalityConfig& mc = model.config().modalities[m];
+  int used = 0;
+  for (const Episode& e : episodes) {
+    if (o.max_episodes > 0 && used >= o.max_episodes) break;
+    ++used;
+    const auto cloud = e.obs.find(o.modality);
+    const auto full = e.obs.find("pcd_full");
+    if (cloud == e.obs.end()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(e.name, " has no obs/", o.modality));
+    }
+    if (full == e.obs.end()) {
+      return absl::FailedPreconditionError(
+          absl::StrCat(e.name, " has no obs/pcd_full (the probe target)"));
+    }
+    const FloatArray& c = cloud->second;
+    const FloatArray& f = full->second;
+    if (c.shape.size() != 3 || c.shape[2] != 3 || f.shape.size() != 3 ||
+        f.shape[2] != 3) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(e.name, ": clouds must be [L, N, 3]"));
+    }
+    const int64_t n = c.shape[1];
+    const int64_t nf = f.shape[1];
+    for (int64_t t = 0; t < e.num_samples; t += std::max(1, o.stride)) {
+      const float* xyz = c.data.data() + t * n * 3;
+      Eigen::Vector2d hole, centroid;
+      if (!CentroidBelow(f.data.data() + t * nf * 3, nf,
+                         o.fixture_top_z - 0.002f, &hole)) {
+        continue;
+      }
+      if (!CentroidBelow(xyz, n, o.fixture_top_z + 0.002f, &centroid)) {
+        centroid.setZero();  // Fixture hidden: the probe sees the zeros.
+      }
+      MDF_ASSIGN_OR_RETURN(
+          std::vector<float> raw,
+          model.EncodeCloud(m, std::span<const float>(xyz, n * 3),
+                            static_cast<int>(n)));
+      std::vector<float> normalized(mc.feature_dim);
+      MDF_RETURN_IF_ERROR(model.NormalizeFeature(m, raw, normalized));
+      rows.latent.push_back(std::move(normalized));
+      rows.centroid.push_back(centroid);
+      rows.hole.push_back(hole);
+    }
+  }
+  return rows;
+}
+
+Eigen::MatrixXd WithBias(const Eigen::MatrixXd& x) {
+  Eigen::MatrixXd out(x.rows(), x.cols() + 1);
+  out << x, Eigen::VectorXd::Ones(x.rows());
+  return out;
+}
+
+// Ridge fit on standardized train features (bias unpenalized), scored on
+// valid.
+ProbeFit Fit(std::string name, const Eigen::MatrixXd& x_train,
+             const Eigen::MatrixXd& y_train, const Eigen::MatrixXd& x_valid,
+             const Eigen::MatrixXd& y_valid, double ridge) {
+  ProbeFit fit;
+  fit.features = std::move(name);
+  fit.dims = static_cast<int>(x_train.cols());
+  Eigen::MatrixXd pred;
+  if (x_train.cols() == 0) {
+    pred = y_train.colwise().mean().replicate(y_valid.rows(), 1);
+  } else {
+    const Eigen::RowVectorXd mu = x_train.colwise().mean();
+    Eigen::RowVectorXd sd =
+        ((x_train.rowwise() - mu).array().square().colwise().mean())
+            .sqrt()
+            .matrix();
+    for (Eigen::Index j = 0; j < sd.size(); ++j) {
+      if (!(sd[j] > 1e-12)) sd[j] = 1.0;
+    }
+    auto standardize = [&](const Eigen::MatrixXd& x) {
+      return WithBias(
+          ((x.rowwise() - mu).array().rowwise() / sd.array()).matrix());
+    };
+    const Eigen::MatrixXd a = standardize(x_train);
+    Eigen::MatrixXd gram = a.transpose() * a;
+    const double scale = static_cast<double>(a.rows());
+    for (Eigen::Index j = 0; j + 1 < gram.rows(); ++j) {
+      gram(j, j) += ridge * scale;
+    }
+    const Eigen::MatrixXd w = gram.ldlt().solve(a.transpose() * y_train);
+    pred = standardize(x_valid) * w;
+  }
+  const Eigen::MatrixXd err = pred - y_valid;
+  const Eigen::RowVectorXd y_mean = y_valid.colwise().mean();
+  const Eigen::RowVectorXd ss_tot =
+      (y_valid.rowwise() - y_mean).array().square().colwise().sum();
+  const Eigen::RowVectorXd ss_res = err.array().square().colwise().sum();
+  fit.r2_x = 1.0 - ss_res[0] / ss_tot[0];
+  fit.r2_y = 1.0 - ss_res[1] / ss_tot[1];
+  fit.rmse_mm = 1e3 * std::sqrt(err.array().square().rowwise().sum().mean());
+  return fit;
+}
+
+struct Matrices {
+  Eigen::MatrixXd latent, centroid, hole;
+};
+
+Matrices ToMatrices(const Rows& r) {
+  const Eigen::Index n = static_cast<Eigen::Index>(r.hole.size());
+  const Eigen::Index d =
+      r.latent.empty() ? 0 : static_cast<Eigen::Index>(r.latent[0].size());
+  Matrices out{Eigen::MatrixXd(n, d), Eigen::MatrixXd(n, 2),
+               Eigen::MatrixXd(n, 2)};
+  for (Eigen::Index i = 0; i < n; ++i) {
+    for (Eigen::Index j = 0; j < d; ++j) out.latent(i, j) = r.latent[i][j];
+    out.centroid.row(i) = r.centroid[i].transpose();
+    out.hole.row(i) = r.hole[i].transpose();
+  }
+  return out;
+}
+
+}  // namespace
+
+absl::StatusOr<ProbeReport> ProbeLatent(const ProbeOptions& options) {
+  MDF_ASSIGN_OR_RETURN(std::shared_ptr<const Model> model,
+                       Model::Load(options.model_path));
+  MDF_ASSIGN_OR_RETURN(const int m,
+                       model->config().ModalityIndex(options.modality));
+  if (model->config().modalities[m].kind != ModalityKind::kPointCloud) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(options.modality, " is not a point-cloud modality"));
+  }
+  MDF_ASSIGN_OR_RETURN(DatasetEpisodes data,
+                       ReadDatasetShards(options.data_path));
+  MDF_ASSIGN_OR_RETURN(Rows train, Collect(*model, m, data.train, options));
+  MDF_ASSIGN_OR_RETURN(Rows valid, Collect(*model, m, data.valid, options));
+  const int d = model->config().modalities[m].feature_dim;
+  if (static_cast<int>(train.hole.size()) < d + 2 || valid.hole.size() < 2) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "too few frames to fit the probe: ", train.hole.size(), " train, ",
+        valid.hole.size(), " valid (need > ", d + 1, " train, 2 valid)"));
+  }
+  const Matrices tr = ToMatrices(train), va = ToMatrices(valid);
+  ProbeReport report;
+  report.train_frames = static_cast<int>(train.hole.size());
+  report.valid_frames = static_cast<int>(valid.hole.size());
+  report.fits.push_back(
+      Fit("latent", tr.latent, tr.hole, va.latent, va.hole, options.ridge));
+  report.fits.push_back(Fit("partial_centroid", tr.centroid, tr.hole,
+                            va.centroid, va.hole, options.ridge));
+  report.fits.push_back(Fit("mean", Eigen::MatrixXd(tr.hole.rows(), 0), tr.hole,
+                            Eigen::MatrixXd(va.hole.rows(), 0), va.hole,
+                            options.ridge));
+  return report;
+}
+
+}  // namespace mdf::train

@@ -1,0 +1,58 @@
+// `mdf_train probe`: does a model's frozen point-cloud latent carry the task
+// geometry? A linear (ridge) probe from the normalized pcd_partial latent to
+// the hole position, fitted on the training demos and scored on the held-out
+// ones — the check to run on an autoencoder before spending a stage-2 run
+// on it (RESULTS.md: a latent that does not carry the hole position gives a
+// policy that never closes the lateral offset).
+//
+// Target: the hole centre in the base frame (x, y, metres), read from the
+// privileged pcd_full of the same frame — the mean x, y of its points below
+// `fixture_top_z` minus 2 mm (fixture walls; the hole is centred in the
+// fixture). Reference rows: the same ridge probe on hand-made features of
+// the raw cloud (centroid of the pcd_partial points below the fixture top:
+// what the partial cloud itself offers), and the mean predictor (R² = 0).
+//
+// Torch-free (library mdf_probe): the HDF5 reader and the Eigen engine.
+// Thread-safety: free functions; one call at a time per process (libhdf5).
+#ifndef MDF_MODEL_TRAIN_PROBE_H_
+#define MDF_MODEL_TRAIN_PROBE_H_
+
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+
+namespace mdf::train {
+
+struct ProbeOptions {
+  std::string model_path;  // Model file whose encoder is probed.
+  std::string data_path;   // HDF5 dataset(s), "a.h5,b.h5" for shards.
+  std::string modality = "pcd_partial";  // Point-cloud modality to encode.
+  int stride = 5;               // Every stride-th frame of each episode.
+  int max_episodes = 0;         // Per split; 0 = all.
+  float fixture_top_z = 0.03f;  // m, base frame (CellConfig world geometry).
+  double ridge = 1e-3;          // L2 weight on the (standardized) coefficients.
+};
+
+// One probe's held-out fit.
+struct ProbeFit {
+  std::string features;           // "latent", "partial_centroid", "mean".
+  int dims = 0;                   // Input dims (without the bias).
+  double r2_x = 0.0, r2_y = 0.0;  // Coefficient of determination, valid.
+  double rmse_mm = 0.0;           // sqrt(mean squared xy error), valid, mm.
+};
+
+struct ProbeReport {
+  int train_frames = 0, valid_frames = 0;
+  std::vector<ProbeFit> fits;
+};
+
+// Reads the model and the data and fits the probes. FAILED_PRECONDITION
+// when a split has too few frames (fewer than features + 2) or the dataset
+// has no pcd_full; INVALID_ARGUMENT when the modality is not a point cloud
+// of the model.
+absl::StatusOr<ProbeReport> ProbeLatent(const ProbeOptions& options);
+
+}  // namespace mdf::train
+
+#endif  // MDF_MODEL_TRAIN_PROBE_H_

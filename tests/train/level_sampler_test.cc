@@ -1,0 +1,144 @@
+// The stage-2 level samplers give every cell the level its inference use
+// will see: the policy blocks (DESIGN.md §1) in the share of rows asked for,
+// history actions discarded when asked, and only target cells in the loss.
+#include "model/train/level_sampler.h"
+
+#include <torch/torch.h>
+
+#include "gtest/gtest.h"
+
+namespace mdf::train {
+namespace {
+
+// Modality order of the peg models: pcd_partial, pcd_full, wrench, action,
+// proprio, reward.
+constexpr int kPcdFull = 1, kAction = 3, kM = 6, kK = 100;
+constexpr int64_t kB = 512, kT = 10;
+
+SamplerSpec PolicySpec(double fraction, bool discard) {
+  SamplerSpec s;
+  s.kind = LevelSamplerKind::kIidUniform;
+  s.policy_window_fraction = fraction;
+  s.policy_max_history = 2;
+  s.discard_past_actions = discard;
+  s.action_index = kAction;
+  s.pcd_full_index = kPcdFull;
+  return s;
+}
+
+// History length of a policy-block row: the first t whose observations are
+// at K-1.
+int64_t Split(const torch::Tensor& levels_row) {
+  for (int64_t t = 0; t < kT; ++t) {
+    if (levels_row[t][0].item<int64_t>() == kK - 1) return t;
+  }
+  return kT;
+}
+
+TEST(LevelSamplerTest, PolicyRowsHaveTheInferenceBlocks) {
+  torch::manual_seed(3);
+  const torch::Tensor lengths = torch::full({kB}, kT, torch::kInt64);
+  const LevelDraw d =
+      DrawLevels(PolicySpec(1.0, /*discard=*/true), kB, kT, kM, kK, lengths);
+  ASSERT_EQ(d.levels.sizes(), (std::vector<int64_t>{kB, kT, kM}));
+  int histories[3] = {0, 0, 0};
+  for (int64_t b = 0; b < kB; ++b) {
+    const torch::Tensor row = d.levels[b];
+    const int64_t h = Split(row);
+    ASSERT_GE(h, 1);
+    ASSERT_LE(h, 2);  // policy_max_history
+    ++histories[h];
+    const int64_t k = row[h][kAction].item<int64_t>();
+    for (int64_t t = 0; t < kT; ++t) {
+      for (int m = 0; m < kM; ++m) {
+        const int64_t level = row[t][m].item<int64_t>();
+        const bool loss = d.loss[b][t][m].item<bool>();
+        if (t < h && m == kAction) {
+          EXPECT_EQ(level, kK - 1) << "history action discarded";
+          EXPECT_FALSE(loss);
+        } else if (t < h && m == kPcdFull) {
+          EXPECT_EQ(level, k) << "state estimation at the actions' level";
+          EXPECT_TRUE(loss);
+        } else if (t < h) {
+          EXPECT_EQ(level, 0) << "history observations clean";
+          EXPECT_FALSE(loss);
+        } else if (m == kAction) {
+          EXPECT_EQ(level, k) << "future actions share one level";
+          EXPECT_TRUE(loss);
+        } else {
+          EXPECT_EQ(level, kK - 1) << "future observations discarded";
+          EXPECT_FALSE(loss);
+        }
+      }
+    }
+  }
+  // Both history lengths are drawn (uniform: ~256 each of 512).
+  EXPECT_GT(histories[1], 150);
+  EXPECT_GT(histories[2], 150);
+}
+
+TEST(LevelSamplerTest, PastActionsStayCleanUnlessDiscarded) {
+  torch::manual_seed(4);
+  const torch::Tensor lengths = torch::full({kB}, kT, torch::kInt64);
+  const LevelDraw d =
+      DrawLevels(PolicySpec(1.0, /*discard=*/false), kB, kT, kM, kK, lengths);
+  for (int64_t b = 0; b < kB; ++b) {
+    const int64_t h = Split(d.levels[b]);
+    for (int64_t t = 0; t < h; ++t) {
+      EXPECT_EQ(d.levels[b][t][kAction].item<int64_t>(), 0);
+    }
+  }
+}
+
+TEST(LevelSamplerTest, FractionOfRowsGetsPolicyBlocksTheRestIid) {
+  torch::manual_seed(5);
+  const torch::Tensor lengths = torch::full({kB}, kT, torch::kInt64);
+  const LevelDraw d =
+      DrawLevels(PolicySpec(0.5, /*discard=*/true), kB, kT, kM, kK, lengths);
+  int policy_rows = 0;
+  for (int64_t b = 0; b < kB; ++b) {
+    // Policy rows put every future observation at K-1 and leave the
+    // history observations out of the loss; i.i.d. rows have every cell in
+    // the loss.
+    const bool all_in_loss = d.loss[b].all().item<bool>();
+    if (!all_in_loss) {
+      ++policy_rows;
+      const int64_t h = Split(d.levels[b]);
+      EXPECT_EQ(d.levels[b][kT - 1][0].item<int64_t>(), kK - 1);
+      EXPECT_EQ(d.levels[b][0][kAction].item<int64_t>(), kK - 1);
+      EXPECT_LE(h, 2);
+    }
+  }
+  EXPECT_GT(policy_rows, 200);
+  EXPECT_LT(policy_rows, 312);
+  // The i.i.d. rows use the whole level range.
+  EXPECT_EQ(d.levels.min().item<int64_t>(), 0);
+  EXPECT_EQ(d.levels.max().item<int64_t>(), kK - 1);
+}
+
+TEST(LevelSamplerTest, BinaryMaskHasNoStateTargetAndRespectsLengths) {
+  torch::manual_seed(6);
+  SamplerSpec s = PolicySpec(0.0, /*discard=*/true);
+  s.kind = LevelSamplerKind::kBinaryMask;
+  const torch::Tensor lengths = torch::randint(2, kT + 1, {kB}, torch::kInt64);
+  const LevelDraw d = DrawLevels(s, kB, kT, kM, kK, lengths);
+  for (int64_t b = 0; b < kB; ++b) {
+    const int64_t len = lengths[b].item<int64_t>();
+    const int64_t h = Split(d.levels[b]);
+    ASSERT_GE(h, 1);
+    ASSERT_LE(h, len - 1);
+    EXPECT_FALSE(d.loss[b].select(1, kPcdFull).any().item<bool>());
+    for (int64_t t = 0; t < kT; ++t) {
+      // Cells past the window's length are never in the loss.
+      if (t >= len) {
+        EXPECT_FALSE(d.loss[b][t].any().item<bool>());
+      }
+      if (t < h) {
+        EXPECT_EQ(d.levels[b][t][kAction].item<int64_t>(), kK - 1);
+      }
+    }
+  }
+}
+
+}  // namespace
+}  // namespace mdf::train
