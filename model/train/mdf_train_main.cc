@@ -224,13 +224,13 @@ absl::Status Run(const std::string& command) {
     o.stride = absl::GetFlag(FLAGS_stride);
     o.max_episodes = absl::GetFlag(FLAGS_max_episodes);
     MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::ProbeLatent(o));
-    spdlog::info("probe: hole xy from {} ({} train / {} valid frames)",
-                 o.modality, report.train_frames, report.valid_frames);
+    spdlog::info("probe: {} latent ({} train / {} valid frames)", o.modality,
+                 report.train_frames, report.valid_frames);
     for (const mdf::train::ProbeFit& f : report.fits) {
       spdlog::info(
-          "probe: {:<16} dims {:>3}  R2 x {:.3f} y {:.3f}  "
-          "RMSE {:.1f} mm",
-          f.features, f.dims, f.r2_x, f.r2_y, f.rmse_mm);
+          "probe: {:<9} from {:<16} dims {:>3}  R2 x {:.3f} y {:.3f}  "
+          "RMSE/axis {:.2f} mm",
+          f.target, f.features, f.dims, f.r2_x, f.r2_y, f.rmse_mm);
     }
     return absl::OkStatus();
   }

@@ -19,6 +19,8 @@ struct Rows {
   std::vector<std::vector<float>> latent;
   std::vector<Eigen::Vector2d> centroid;
   std::vector<Eigen::Vector2d> hole;
+  std::vector<std::vector<float>> proprio;  // Empty rows without proprio.
+  std::vector<Eigen::Vector2d> action;      // Expert's next action, x y.
 };
 
 // Mean x, y of the cloud points with z < z_max; false when there is none.
@@ -84,6 +86,16 @@ absl::StatusOr<Rows> Collect(const Model& model, int m,
       rows.latent.push_back(std::move(normalized));
       rows.centroid.push_back(centroid);
       rows.hole.push_back(hole);
+      std::vector<float> proprio;
+      if (const auto p = e.obs.find("proprio"); p != e.obs.end()) {
+        const int64_t dim = p->second.row_size();
+        proprio.assign(p->second.data.begin() + t * dim,
+                       p->second.data.begin() + (t + 1) * dim);
+      }
+      rows.proprio.push_back(std::move(proprio));
+      const int64_t adim = e.actions.row_size();
+      rows.action.emplace_back(adim >= 2 ? e.actions.data[t * adim] : 0.0f,
+                               adim >= 2 ? e.actions.data[t * adim + 1] : 0.0f);
     }
   }
   return rows;
@@ -97,10 +109,12 @@ Eigen::MatrixXd WithBias(const Eigen::MatrixXd& x) {
 
 // Ridge fit on standardized train features (bias unpenalized), scored on
 // valid.
-ProbeFit Fit(std::string name, const Eigen::MatrixXd& x_train,
-             const Eigen::MatrixXd& y_train, const Eigen::MatrixXd& x_valid,
-             const Eigen::MatrixXd& y_valid, double ridge) {
+ProbeFit Fit(std::string target, std::string name,
+             const Eigen::MatrixXd& x_train, const Eigen::MatrixXd& y_train,
+             const Eigen::MatrixXd& x_valid, const Eigen::MatrixXd& y_valid,
+             double ridge) {
   ProbeFit fit;
+  fit.target = std::move(target);
   fit.features = std::move(name);
   fit.dims = static_cast<int>(x_train.cols());
   Eigen::MatrixXd pred;
@@ -135,24 +149,33 @@ ProbeFit Fit(std::string name, const Eigen::MatrixXd& x_train,
   const Eigen::RowVectorXd ss_res = err.array().square().colwise().sum();
   fit.r2_x = 1.0 - ss_res[0] / ss_tot[0];
   fit.r2_y = 1.0 - ss_res[1] / ss_tot[1];
-  fit.rmse_mm = 1e3 * std::sqrt(err.array().square().rowwise().sum().mean());
+  fit.rmse_mm = 1e3 * std::sqrt(err.array().square().mean());
   return fit;
 }
 
 struct Matrices {
-  Eigen::MatrixXd latent, centroid, hole;
+  Eigen::MatrixXd latent, centroid, hole, proprio, action;
 };
 
 Matrices ToMatrices(const Rows& r) {
   const Eigen::Index n = static_cast<Eigen::Index>(r.hole.size());
   const Eigen::Index d =
       r.latent.empty() ? 0 : static_cast<Eigen::Index>(r.latent[0].size());
+  const Eigen::Index dp =
+      r.proprio.empty() ? 0 : static_cast<Eigen::Index>(r.proprio[0].size());
   Matrices out{Eigen::MatrixXd(n, d), Eigen::MatrixXd(n, 2),
+               Eigen::MatrixXd(n, 2), Eigen::MatrixXd(n, dp),
                Eigen::MatrixXd(n, 2)};
   for (Eigen::Index i = 0; i < n; ++i) {
     for (Eigen::Index j = 0; j < d; ++j) out.latent(i, j) = r.latent[i][j];
+    for (Eigen::Index j = 0; j < dp; ++j) {
+      out.proprio(i, j) = j < static_cast<Eigen::Index>(r.proprio[i].size())
+                              ? r.proprio[i][j]
+                              : 0.0;
+    }
     out.centroid.row(i) = r.centroid[i].transpose();
     out.hole.row(i) = r.hole[i].transpose();
+    out.action.row(i) = r.action[i].transpose();
   }
   return out;
 }
@@ -182,13 +205,26 @@ absl::StatusOr<ProbeReport> ProbeLatent(const ProbeOptions& options) {
   ProbeReport report;
   report.train_frames = static_cast<int>(train.hole.size());
   report.valid_frames = static_cast<int>(valid.hole.size());
-  report.fits.push_back(
-      Fit("latent", tr.latent, tr.hole, va.latent, va.hole, options.ridge));
-  report.fits.push_back(Fit("partial_centroid", tr.centroid, tr.hole,
+  const Eigen::MatrixXd none_tr(tr.hole.rows(), 0);
+  const Eigen::MatrixXd none_va(va.hole.rows(), 0);
+  report.fits.push_back(Fit("hole_xy", "latent", tr.latent, tr.hole, va.latent,
+                            va.hole, options.ridge));
+  report.fits.push_back(Fit("hole_xy", "partial_centroid", tr.centroid, tr.hole,
                             va.centroid, va.hole, options.ridge));
-  report.fits.push_back(Fit("mean", Eigen::MatrixXd(tr.hole.rows(), 0), tr.hole,
-                            Eigen::MatrixXd(va.hole.rows(), 0), va.hole,
-                            options.ridge));
+  report.fits.push_back(Fit("hole_xy", "mean", none_tr, tr.hole, none_va,
+                            va.hole, options.ridge));
+  auto concat = [](const Eigen::MatrixXd& a, const Eigen::MatrixXd& b) {
+    Eigen::MatrixXd out(a.rows(), a.cols() + b.cols());
+    out << a, b;
+    return out;
+  };
+  report.fits.push_back(
+      Fit("action_xy", "latent+proprio", concat(tr.latent, tr.proprio),
+          tr.action, concat(va.latent, va.proprio), va.action, options.ridge));
+  report.fits.push_back(Fit("action_xy", "proprio", tr.proprio, tr.action,
+                            va.proprio, va.action, options.ridge));
+  report.fits.push_back(Fit("action_xy", "mean", none_tr, tr.action, none_va,
+                            va.action, options.ridge));
   return report;
 }
 

@@ -5,12 +5,15 @@
 // on it (RESULTS.md: a latent that does not carry the hole position gives a
 // policy that never closes the lateral offset).
 //
-// Target: the hole centre in the base frame (x, y, metres), read from the
+// Targets: (1) the hole centre in the base frame (x, y, metres), read from the
 // privileged pcd_full of the same frame — the mean x, y of its points below
 // `fixture_top_z` minus 2 mm (fixture walls; the hole is centred in the
 // fixture). Reference rows: the same ridge probe on hand-made features of
 // the raw cloud (centroid of the pcd_partial points below the fixture top:
 // what the partial cloud itself offers), and the mean predictor (R² = 0).
+// (2) the expert's lateral action (x, y of the action executed after the
+// frame) from the latent + proprio, from proprio alone and the mean: how much
+// of what a policy must output a linear readout of its inputs already gives.
 //
 // Torch-free (library mdf_probe): the HDF5 reader and the Eigen engine.
 // Thread-safety: free functions; one call at a time per process (libhdf5).
@@ -36,10 +39,12 @@ struct ProbeOptions {
 
 // One probe's held-out fit.
 struct ProbeFit {
-  std::string features;           // "latent", "partial_centroid", "mean".
-  int dims = 0;                   // Input dims (without the bias).
+  std::string target;    // "hole_xy" or "action_xy".
+  std::string features;  // "latent", "partial_centroid", "latent+proprio",
+                         // "proprio", "mean".
+  int dims = 0;          // Input dims (without the bias).
   double r2_x = 0.0, r2_y = 0.0;  // Coefficient of determination, valid.
-  double rmse_mm = 0.0;           // sqrt(mean squared xy error), valid, mm.
+  double rmse_mm = 0.0;  // sqrt(mean squared error per axis), valid, mm.
 };
 
 struct ProbeReport {

@@ -108,7 +108,11 @@ TEST_F(ProbeTest, CentroidOfAVisibleFixturePredictsTheHoleExactly) {
   ASSERT_THAT(report, IsOk());
   EXPECT_EQ(report->train_frames, 4 * 20);
   EXPECT_EQ(report->valid_frames, 2 * 20);
-  ASSERT_EQ(report->fits.size(), 3u);
+  ASSERT_EQ(report->fits.size(), 6u);
+  EXPECT_EQ(report->fits[0].target, "hole_xy");
+  EXPECT_EQ(report->fits[3].target, "action_xy");
+  EXPECT_EQ(report->fits[3].features, "latent+proprio");
+  EXPECT_EQ(report->fits[4].features, "proprio");
   const ProbeFit& latent = report->fits[0];
   const ProbeFit& centroid = report->fits[1];
   const ProbeFit& mean = report->fits[2];
