@@ -6,7 +6,7 @@
 # Usage: scripts/eval_table1.sh [--episodes N] [--seed S] [--rows a,b,...]
 #                               [--out DIR]
 # Rows: expert mdf_policy mdf_wa mdf_noisy mdf_no_wrench_test
-#       mdf_no_wrench_trained mdf_no_state binary binary_noisy
+#       mdf_no_wrench_trained mdf_no_state binary binary_noisy policy_h1
 # Env:  MDF_BUILD_DIR (default build), MDF_EVAL_PORT (default 50071),
 #       MDF_EVAL_NOISE_M (translation of the noisy rows, default 0.01 m)
 # Writes DIR/<row>.json (mdf_sim_client reports) and DIR/table1.md.
@@ -18,7 +18,7 @@ noise="${MDF_EVAL_NOISE_M:-0.01}"
 episodes=50
 seed=1000
 out="$root/results/table1"
-rows="expert,mdf_policy,mdf_wa,mdf_noisy,mdf_no_wrench_test,mdf_no_wrench_trained,mdf_no_state,binary,binary_noisy"
+rows="expert,mdf_policy,mdf_wa,mdf_noisy,mdf_no_wrench_test,mdf_no_wrench_trained,mdf_no_state,binary,binary_noisy,policy_h1"
 while (($#)); do
   case "$1" in
     --episodes) episodes="$2"; shift 2 ;;
@@ -61,6 +61,7 @@ for row in "${selected[@]}"; do
     binary_noisy)
       run "$row" peg_insert_binary --estimate_state=false \
         --pcd_translate_m="$noise" ;;
+    policy_h1) run "$row" peg_insert_policy --history=1 ;;
     *) echo "unknown row $row" >&2; exit 2 ;;
   esac
 done

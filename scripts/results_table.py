@@ -18,6 +18,8 @@ TABLE1_ROWS = [
     ("mdf_no_state", "MDF-Policy without state estimation"),
     ("binary", "Binary-mask baseline (plain diffusion policy)"),
     ("binary_noisy", "Binary-mask baseline, noisy point cloud"),
+    ("policy_h1", "Policy windows only, h = 1, past actions discarded "
+                  "(`peg_insert_policy`, not an MDF)"),
 ]
 
 

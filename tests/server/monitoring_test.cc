@@ -1,14 +1,11 @@
 // Live anomaly monitoring in StreamControl (issue 8) over a real loopback
 // gRPC channel.
 //
-// A random-weight network scores anomalies at random, so these tests serve a
-// hand-built "linear denoiser": every transformer block is switched off
-// (zero output projections) and in_proj/out_proj are set so that, through
-// the final LayerNorm, ε̂ of a cell ≈ its own noised input x^k. Then
-// ε - ε̂ ≈ (1 - √(1-ᾱ)) ε - √ᾱ x⁰: a cell's score grows with |x⁰|², only that
-// cell's (each feature dim is mirrored by a negated copy so the LayerNorm
-// mean ignores the features, and a ±C pair fixes its scale). A huge wrench
-// therefore scores high in the wrench column and nowhere else, as a trained
+// A random-weight network scores anomalies at random, so these tests serve
+// the hand-built linear denoiser of tests/server/test_model.h
+// (LinearDenoiserWeights: ε̂ of a cell ≈ its own noised input, so a cell's
+// score grows with |x⁰|², only that cell's). A huge wrench therefore scores
+// high in the wrench column and nowhere else, as a trained
 // model's would. The model is calibrated with CalibrateMonitor on nominal
 // frames, exactly like `mdf_train calibrate` does on demos.
 #include <cmath>
@@ -33,6 +30,7 @@ namespace {
 using ::mdf::testing::IsOk;
 using ::testing::ElementsAre;
 using ::testing::HasSubstr;
+using testing::LinearDenoiserWeights;
 using testing::TestFrame;
 using testing::TestServer;
 
@@ -48,47 +46,6 @@ ModelConfig LinearConfig() {
   c.transformer.num_heads = 2;
   c.transformer.d_ff = 16;
   return c;
-}
-
-TensorMap LinearDenoiserWeights(const ModelConfig& c) {
-  TensorMap w = RandomWeights(c, 1);
-  const int D = c.feature_dim(), M = c.num_modalities();
-  const int E = c.transformer.noise_hidden_dim, d = c.transformer.d_model;
-  const int in = D + M * E;
-  const float kC = 1e4f;
-  auto zero = [&](const std::string& name) {
-    std::fill(w.at(name).data.begin(), w.at(name).data.end(), 0.0f);
-  };
-  zero("mdf.in_proj.weight");
-  zero("mdf.in_proj.bias");
-  // Token layout: per modality [feature dims, E noise-embedding dims].
-  int col = 0;
-  for (int m = 0; m < M; ++m) {
-    for (int j = 0; j < c.modalities[m].feature_dim; ++j) {
-      const int i = c.feature_offset(m) + j;
-      w.at("mdf.in_proj.weight").data[i * in + col + j] = 1.0f;
-      w.at("mdf.in_proj.weight").data[(D + i) * in + col + j] = -1.0f;
-    }
-    col += c.modalities[m].feature_dim + E;
-  }
-  w.at("mdf.in_proj.bias").data[2 * D] = kC;
-  w.at("mdf.in_proj.bias").data[2 * D + 1] = -kC;
-  for (int l = 0; l < c.transformer.num_layers; ++l) {
-    const std::string b = absl::StrCat("mdf.blocks.", l, ".");
-    zero(b + "attn.proj.weight");
-    zero(b + "attn.proj.bias");
-    zero(b + "fc2.weight");
-    zero(b + "fc2.bias");
-  }
-  std::fill(w.at("mdf.ln_f.weight").data.begin(),
-            w.at("mdf.ln_f.weight").data.end(), 1.0f);
-  zero("mdf.ln_f.bias");
-  zero("mdf.out_proj.weight");
-  zero("mdf.out_proj.bias");
-  const float sigma = kC * std::sqrt(2.0f / d);  // LayerNorm std of h.
-  for (int i = 0; i < D; ++i)
-    w.at("mdf.out_proj.weight").data[i * d + i] = sigma;
-  return w;
 }
 
 // Writes the linear model, calibrated for windows 1..kHistory on nominal

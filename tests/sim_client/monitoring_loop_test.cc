@@ -69,49 +69,11 @@ ModelConfig CellLinearConfig() {
   return c;
 }
 
-// See tests/server/monitoring_test.cc: ε̂ of a cell ≈ its noised input.
-TensorMap LinearDenoiserWeights(const ModelConfig& c) {
-  TensorMap w = RandomWeights(c, 1);
-  const int D = c.feature_dim(), M = c.num_modalities();
-  const int E = c.transformer.noise_hidden_dim, d = c.transformer.d_model;
-  const int in = D + M * E;
-  const float kC = 1e4f;
-  auto zero = [&](const std::string& name) {
-    std::fill(w.at(name).data.begin(), w.at(name).data.end(), 0.0f);
-  };
-  zero("mdf.in_proj.weight");
-  zero("mdf.in_proj.bias");
-  int col = 0;
-  for (int m = 0; m < M; ++m) {
-    for (int j = 0; j < c.modalities[m].feature_dim; ++j) {
-      const int i = c.feature_offset(m) + j;
-      w.at("mdf.in_proj.weight").data[i * in + col + j] = 1.0f;
-      w.at("mdf.in_proj.weight").data[(D + i) * in + col + j] = -1.0f;
-    }
-    col += c.modalities[m].feature_dim + E;
-  }
-  w.at("mdf.in_proj.bias").data[2 * D] = kC;
-  w.at("mdf.in_proj.bias").data[2 * D + 1] = -kC;
-  zero("mdf.blocks.0.attn.proj.weight");
-  zero("mdf.blocks.0.attn.proj.bias");
-  zero("mdf.blocks.0.fc2.weight");
-  zero("mdf.blocks.0.fc2.bias");
-  std::fill(w.at("mdf.ln_f.weight").data.begin(),
-            w.at("mdf.ln_f.weight").data.end(), 1.0f);
-  zero("mdf.ln_f.bias");
-  zero("mdf.out_proj.weight");
-  zero("mdf.out_proj.bias");
-  const float sigma = kC * std::sqrt(2.0f / d);
-  for (int i = 0; i < D; ++i)
-    w.at("mdf.out_proj.weight").data[i * d + i] = sigma;
-  return w;
-}
-
 class MonitoringLoopTest : public ::testing::Test {
  protected:
   void SetUp() override {
     ModelConfig c = CellLinearConfig();
-    const TensorMap weights = LinearDenoiserWeights(c);
+    const TensorMap weights = serving::testing::LinearDenoiserWeights(c);
     // Nominal frames: the cell holding still (what the linear policy does).
     auto cell = Cell::Create(CellConfig{});
     ASSERT_THAT(cell, IsOk());
