@@ -26,6 +26,7 @@
 #include "sim_client/closed_loop.h"
 #include "sim_client/score_plot.h"
 #include "tests/server/grpc_test_util.h"
+#include "tests/sim_client/cell_test_model.h"
 
 namespace mdf::sim {
 namespace {
@@ -37,31 +38,21 @@ using ::testing::Le;
 
 constexpr uint64_t kSeed = 1000;
 
-// pcd_partial, pcd_full, wrench, action, proprio, reward.
+// CellModelConfig (pcd_partial, pcd_full, wrench, action, proprio, reward)
+// with the statistics and width the linear denoiser needs.
 ModelConfig CellLinearConfig() {
-  ModelConfig c = serving::testing::ServingTestConfig();
+  ModelConfig c = CellModelConfig();
   ModalityConfig& wrench = c.modalities[2];
   wrench.mean = {0, 0, 0, 0, 0, 0};
   wrench.std = {0.25f, 0.25f, 0.25f, 0.025f, 0.025f, 0.025f};
-  ModalityConfig& action = c.modalities[3];
-  action.raw_dim = action.feature_dim = 6;
-  action.mean.assign(6, 0.0f);
-  action.std.assign(6, 1e-7f);  // Sampled actions: the arm holds still.
-  ModalityConfig proprio = action;
-  proprio.name = "proprio";
-  proprio.raw_dim = proprio.feature_dim = kProprioDim;
-  proprio.mean.assign(kProprioDim, 0.0f);
-  proprio.std.assign(kProprioDim, 1.0f);
+  c.modalities[3].std.assign(6,
+                             1e-7f);  // Sampled actions: the arm holds still.
   for (ModalityConfig& m : c.modalities) {
     if (m.num_points > 0) {
-      m.num_points = 512;
-      m.cloud_center = {0.55f, 0.0f, 0.05f};
-      m.cloud_scale = 0.1f;
       m.mean.assign(m.feature_dim, 0.0f);
       m.std.assign(m.feature_dim, 0.01f);  // Cloud changes matter.
     }
   }
-  c.modalities.insert(c.modalities.begin() + 4, proprio);
   c.transformer.d_model = 2 * c.feature_dim() + 2;  // 80
   c.transformer.num_layers = 1;
   c.transformer.num_heads = 2;
