@@ -31,11 +31,13 @@ function(mdf_add_executable name)
 endfunction()
 
 # mdf_add_test(name SOURCES ... [DEPS ...] [LABELS unit|parity|integration|slow|learning]
-#              [TIMEOUT seconds])
+#              [TIMEOUT seconds] [RUN_SERIAL])
 # One GoogleTest binary; every TEST in it becomes a ctest test carrying LABELS
 # (one label: gtest_discover_tests flattens a list into separate properties).
+# RUN_SERIAL: ctest runs each of its tests alone (tests that use every core,
+# e.g. training, only slow each other down when run side by side).
 function(mdf_add_test name)
-  cmake_parse_arguments(ARG "" "TIMEOUT" "SOURCES;DEPS;LABELS" ${ARGN})
+  cmake_parse_arguments(ARG "RUN_SERIAL" "TIMEOUT" "SOURCES;DEPS;LABELS" ${ARGN})
   if(NOT ARG_LABELS)
     set(ARG_LABELS unit)
   endif()
@@ -50,9 +52,14 @@ function(mdf_add_test name)
     MDF_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     MDF_BINARY_DIR="${PROJECT_BINARY_DIR}")
   mdf_target_warnings(${name})
+  set(_serial FALSE)
+  if(ARG_RUN_SERIAL)
+    set(_serial TRUE)
+  endif()
   gtest_discover_tests(${name}
     WORKING_DIRECTORY ${PROJECT_BINARY_DIR}
     PROPERTIES LABELS "${ARG_LABELS}" TIMEOUT ${ARG_TIMEOUT}
+               RUN_SERIAL ${_serial}
     DISCOVERY_TIMEOUT 60)
 endfunction()
 

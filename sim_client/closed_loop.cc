@@ -552,7 +552,8 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
 }
 
 absl::StatusOr<EpisodeResult> RunExpertEpisode(uint64_t seed,
-                                               const CellConfig& cell_config) {
+                                               const CellConfig& cell_config,
+                                               bool trace) {
   EpisodeResult result;
   MDF_ASSIGN_OR_RETURN(std::unique_ptr<Cell> cell, Cell::Create(cell_config));
   MDF_RETURN_IF_ERROR(cell->Reset(seed));
@@ -563,7 +564,7 @@ absl::StatusOr<EpisodeResult> RunExpertEpisode(uint64_t seed,
     MDF_ASSIGN_OR_RETURN(const Observation obs, cell->Observe());
     (void)obs;  // The expert reads privileged state; observe as the robot.
     MDF_RETURN_IF_ERROR(cell->Step(expert.Act(*cell)));
-    RecordStep(*cell, cell->last_action(), false, result);
+    RecordStep(*cell, cell->last_action(), trace, result);
   }
   result.seed = seed;
   result.success = cell->success();

@@ -258,8 +258,10 @@ class ClosedLoopRunner {
 
 // Runs one episode from `seed` with the scripted expert instead of a served
 // policy (Table 1's reference row); no server involved, no chunk latencies.
+// `trace` records the per-step trace as ClosedLoopOptions::trace does.
 absl::StatusOr<EpisodeResult> RunExpertEpisode(
-    uint64_t seed, const CellConfig& cell_config = CellConfig());
+    uint64_t seed, const CellConfig& cell_config = CellConfig(),
+    bool trace = false);
 
 // Success rate with a 95 % Wilson interval, insertion time and chunk-latency
 // percentiles over `results`.

@@ -231,8 +231,10 @@ int main(int argc, char** argv) {
   const uint64_t seed0 = absl::GetFlag(FLAGS_seed);
   for (int i = 0; i < episodes; ++i) {
     absl::StatusOr<mdf::sim::EpisodeResult> r =
-        policy == "expert" ? mdf::sim::RunExpertEpisode(seed0 + i)
-                           : runner.RunEpisode(seed0 + i);
+        policy == "expert"
+            ? mdf::sim::RunExpertEpisode(seed0 + i, mdf::sim::CellConfig(),
+                                         options.trace)
+            : runner.RunEpisode(seed0 + i);
     if (!r.ok()) {
       spdlog::error("episode seed {}: {}", seed0 + i, r.status().ToString());
       return 1;

@@ -35,6 +35,32 @@ LevelDraw PolicyBlocks(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
   return d;
 }
 
+// One noised cell per row, the rest clean (pcd_full sometimes discarded).
+LevelDraw SweepBlocks(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
+                      int K, const torch::Tensor& lengths) {
+  LevelDraw d;
+  d.levels = torch::zeros({B, T, M}, torch::kInt64);
+  if (s.pcd_full_index >= 0) {
+    const torch::Tensor drop = (torch::rand({B, 1}) < 0.5).expand({B, T});
+    d.levels.select(2, s.pcd_full_index)
+        .masked_fill_(drop, static_cast<int64_t>(K - 1));
+  }
+  // Cell index uniform in [0, T_b * M): row-major (t, m) inside the valid
+  // length, so every valid cell is equally likely.
+  const torch::Tensor cell =
+      (torch::rand({B}) * (lengths * M).to(torch::kFloat32))
+          .floor()
+          .to(torch::kInt64)
+          .clamp_max(T * M - 1);
+  const torch::Tensor level = torch::randint(1, K, {B}, torch::kInt64);
+  const torch::Tensor rows = torch::arange(B);
+  d.levels.view({B, T * M}).index_put_({rows, cell}, level);
+  d.loss = torch::zeros({B, T * M}, torch::kBool);
+  d.loss.index_put_({rows, cell}, torch::ones({B}, torch::kBool));
+  d.loss = d.loss.view({B, T, M});
+  return d;
+}
+
 }  // namespace
 
 LevelDraw DrawLevels(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
@@ -55,19 +81,31 @@ LevelDraw DrawLevels(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
   LevelDraw d;
   d.levels = torch::randint(K, {B, T, M}, torch::kInt64);
   d.loss = valid_t.unsqueeze(2).expand({B, T, M}).clone();
-  if (s.policy_window_fraction <= 0 || s.action_index < 0) return d;
-  // A share of the rows in the policy's inference blocks.
-  const torch::Tensor max_h =
-      torch::clamp_max(lengths - 1, s.policy_max_history).clamp_min(1);
-  const torch::Tensor split =
-      (torch::rand({B}) * max_h.to(torch::kFloat32)).floor().to(torch::kInt64) +
-      1;  // [1, min(max_history, T_b - 1)]
-  const LevelDraw p =
-      PolicyBlocks(s, B, T, M, K, split, valid_t, /*with_state=*/true);
-  const torch::Tensor rows =
-      (torch::rand({B}) < s.policy_window_fraction).view({B, 1, 1});
-  d.levels = torch::where(rows, p.levels, d.levels);
-  d.loss = torch::where(rows, p.loss, d.loss);
+  torch::Tensor policy_rows = torch::zeros({B, 1, 1}, torch::kBool);
+  if (s.policy_window_fraction > 0 && s.action_index >= 0) {
+    // A share of the rows in the policy's inference blocks.
+    const torch::Tensor max_h =
+        torch::clamp_max(lengths - 1, s.policy_max_history).clamp_min(1);
+    const torch::Tensor split = (torch::rand({B}) * max_h.to(torch::kFloat32))
+                                    .floor()
+                                    .to(torch::kInt64) +
+                                1;  // [1, min(max_history, T_b - 1)]
+    const LevelDraw p =
+        PolicyBlocks(s, B, T, M, K, split, valid_t, /*with_state=*/true);
+    policy_rows = (torch::rand({B}) < s.policy_window_fraction).view({B, 1, 1});
+    d.levels = torch::where(policy_rows, p.levels, d.levels);
+    d.loss = torch::where(policy_rows, p.loss, d.loss);
+  }
+  // Drawn after the policy rows, so runs without sweep rows keep the
+  // random sequence (and the shipped models) of earlier versions.
+  if (s.sweep_window_fraction > 0) {
+    const LevelDraw w = SweepBlocks(s, B, T, M, K, lengths);
+    const torch::Tensor rows =
+        (torch::rand({B}) < s.sweep_window_fraction).view({B, 1, 1}) &
+        ~policy_rows;
+    d.levels = torch::where(rows, w.levels, d.levels);
+    d.loss = torch::where(rows, w.loss, d.loss);
+  }
   return d;
 }
 

@@ -28,6 +28,7 @@ struct SamplerSpec {
   double policy_window_fraction = 0.0;
   int policy_max_history = 2;
   bool discard_past_actions = false;
+  double sweep_window_fraction = 0.0;
   int action_index = -1;    // -1: the model has no action modality.
   int pcd_full_index = -1;  // -1: no state-estimation target.
 };
@@ -38,12 +39,21 @@ struct SamplerSpec {
 //  - kIidUniform: every cell i.i.d. uniform; with policy_window_fraction > 0
 //    that share of rows instead gets the policy blocks (history length
 //    uniform in [1, min(policy_max_history, T_b - 1)], history pcd_full a
-//    target at the actions' level);
+//    target at the actions' level); with sweep_window_fraction > 0 that
+//    share of the rows not given policy blocks gets a sweep block (below);
 //  - kBinaryMask: every row gets the policy blocks with history length
 //    uniform in [1, T_b - 1] and no state-estimation target.
 // Policy blocks: history observations at 0, history actions at 0 (or K-1
 // with discard_past_actions, out of the loss), future actions at one shared
 // uniform level (in the loss), every other future cell at K-1.
+// Sweep block (what the sweeping anomaly score and live monitoring ask):
+// one valid cell, uniform over the row's cells, at a uniform level in
+// [1, K-1] and the only cell in the loss; every other cell clean at 0,
+// except pcd_full (when present and not the noised cell), which is at K-1
+// in half of these rows (a robot has no privileged cloud, so it is
+// unavailable when monitoring). Under the i.i.d. sampler a context this
+// clean has probability ~0: without these rows the model meets it first
+// at inference time.
 LevelDraw DrawLevels(const SamplerSpec& spec, int64_t B, int64_t T, int64_t M,
                      int K, const torch::Tensor& lengths);
 

@@ -84,6 +84,10 @@ ABSL_FLAG(bool, discard_past_actions, false,
           "mdf: history actions discarded in policy windows and the binary "
           "sampler, and by the server in policy mode (model file key "
           "policy_past_actions).");
+ABSL_FLAG(double, sweep_window_fraction, 0.0,
+          "mdf (iid sampler): share of the non-policy windows with one cell "
+          "noised and every other cell clean (the sweeping anomaly score's "
+          "and live monitoring's context); 0 = none.");
 ABSL_FLAG(double, short_window_fraction, 0.2,
           "mdf: fraction of windows shorter than t_max.");
 ABSL_FLAG(int, sampling_steps, 50, "mdf: default DDIM steps in the file.");
@@ -286,6 +290,11 @@ absl::Status Run(const std::string& command) {
     if (o.policy_window_fraction < 0 || o.policy_window_fraction > 1) {
       return absl::InvalidArgumentError(
           "--policy_window_fraction must be in [0, 1]");
+    }
+    o.sweep_window_fraction = absl::GetFlag(FLAGS_sweep_window_fraction);
+    if (o.sweep_window_fraction < 0 || o.sweep_window_fraction > 1) {
+      return absl::InvalidArgumentError(
+          "--sweep_window_fraction must be in [0, 1]");
     }
     if (o.policy_max_history < 1) {
       return absl::InvalidArgumentError("--policy_max_history must be >= 1");

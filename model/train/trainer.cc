@@ -790,6 +790,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   sampler.policy_window_fraction = o.policy_window_fraction;
   sampler.policy_max_history = o.policy_max_history;
   sampler.discard_past_actions = o.discard_past_actions;
+  sampler.sweep_window_fraction = o.sweep_window_fraction;
   sampler.action_index = action_index;
   if (auto m = config.ModalityIndex("pcd_full"); m.ok()) {
     sampler.pcd_full_index = *m;
@@ -874,6 +875,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       {"policy_window_fraction", o.policy_window_fraction},
       {"policy_max_history", o.policy_max_history},
       {"discard_past_actions", o.discard_past_actions},
+      {"sweep_window_fraction", o.sweep_window_fraction},
       {"weights", "ema"},
       {"train_loss", report.train_loss},
       {"valid_loss", std::isfinite(report.valid_loss)

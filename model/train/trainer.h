@@ -101,6 +101,12 @@ struct MdfOptions {
   // discards them too. Without it a policy learns to repeat the last action
   // (the demos' actions are smooth) and never reads the point cloud.
   bool discard_past_actions = false;
+  // i.i.d. sampler only: this share of the rows not given policy blocks has
+  // one cell noised (uniform level, the only cell in the loss) and every
+  // other cell clean, pcd_full discarded in half of them: the context of the
+  // sweeping anomaly score and of live monitoring, which the i.i.d. sampler
+  // alone almost never draws. 0 = none.
+  double sweep_window_fraction = 0.0;
   // Fraction of training windows shorter than t_max (uniform in
   // [2, t_max - 1]), so every T <= t_max is seen.
   double short_window_fraction = 0.2;

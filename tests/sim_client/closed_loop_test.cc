@@ -266,6 +266,18 @@ TEST(ExpertEpisodeTest, ScriptedExpertInsertsOnAHeldOutSeed) {
   EXPECT_GT(result->max_depth_m, 0.01);
   EXPECT_TRUE(result->chunk_latency_s.empty());
   EXPECT_EQ(result->model_name, "expert");
+  EXPECT_TRUE(result->trace.empty());  // Off by default.
+}
+
+TEST(ExpertEpisodeTest, TraceRecordsEveryExecutedStep) {
+  absl::StatusOr<EpisodeResult> result =
+      RunExpertEpisode(1000, CellConfig(), /*trace=*/true);
+  ASSERT_TRUE(result.ok()) << result.status();
+  ASSERT_EQ(static_cast<int>(result->trace.size()), result->steps);
+  EXPECT_EQ(result->trace.front().step, 1);
+  EXPECT_EQ(result->trace.back().step, result->steps);
+  EXPECT_DOUBLE_EQ(result->trace.back().lateral_error_m,
+                   result->final_lateral_error_m);
 }
 
 }  // namespace

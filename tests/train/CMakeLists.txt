@@ -34,12 +34,14 @@ if(MDF_BUILD_TRAINING AND TARGET mdf_train)
 endif()
 
 if(MDF_BUILD_TRAINING AND TARGET mdf_train)
-  # Trains a small MDF inside the test (~5-17 min on 2 cores): label
-  # `learning`, excluded from the default test command (scripts/test.sh).
+  # Trains a small MDF inside each case (~70 s on 2 idle cores, two torch
+  # threads; run serially, since side by side they oversubscribe the cores
+  # and take ~8 min each): label `learning`, excluded from the default test
+  # command (scripts/test.sh), run by CI as its own step.
   mdf_add_test(learning_test SOURCES learning_test.cc
     DEPS mdf::mdf_train mdf::mdf_train_data mdf::mdf_model
          mdf::mdf_common_testing
-    LABELS learning TIMEOUT 3600)
+    LABELS learning TIMEOUT 1800 RUN_SERIAL)
 endif()
 
 if(MDF_BUILD_TRAINING AND TARGET mdf_train)

@@ -140,5 +140,67 @@ TEST(LevelSamplerTest, BinaryMaskHasNoStateTargetAndRespectsLengths) {
   }
 }
 
+TEST(LevelSamplerTest, SweepRowsNoiseOneValidCellInTheLoss) {
+  torch::manual_seed(7);
+  SamplerSpec s = PolicySpec(0.0, /*discard=*/false);
+  s.sweep_window_fraction = 1.0;
+  const torch::Tensor lengths = torch::randint(2, kT + 1, {kB}, torch::kInt64);
+  const LevelDraw d = DrawLevels(s, kB, kT, kM, kK, lengths);
+  int pcd_full_dropped = 0, noised_at_t[kT] = {};
+  for (int64_t b = 0; b < kB; ++b) {
+    const int64_t len = lengths[b].item<int64_t>();
+    const torch::Tensor loss = d.loss[b];
+    ASSERT_EQ(loss.sum().item<int64_t>(), 1) << "one cell in the loss";
+    const int64_t cell = loss.flatten().nonzero().item<int64_t>();
+    const int64_t tc = cell / kM, mc = cell % kM;
+    ASSERT_LT(tc, len) << "inside the window's length";
+    ++noised_at_t[tc];
+    const int64_t level = d.levels[b][tc][mc].item<int64_t>();
+    EXPECT_GE(level, 1);
+    EXPECT_LE(level, kK - 1);
+    // pcd_full is either clean or discarded for the whole row.
+    const int64_t other_t = tc == 0 ? 1 : 0;
+    const int64_t full = d.levels[b][other_t][kPcdFull].item<int64_t>();
+    EXPECT_TRUE(full == 0 || full == kK - 1);
+    pcd_full_dropped += full == kK - 1;
+    for (int64_t t = 0; t < kT; ++t) {
+      for (int m = 0; m < kM; ++m) {
+        if ((t == tc && m == mc) || m == kPcdFull) continue;
+        EXPECT_EQ(d.levels[b][t][m].item<int64_t>(), 0) << "clean context";
+      }
+    }
+  }
+  // Half the rows discard pcd_full (~256 of 512); every timestep is noised
+  // sometimes.
+  EXPECT_GT(pcd_full_dropped, 200);
+  EXPECT_LT(pcd_full_dropped, 312);
+  for (int t = 0; t < kT; ++t) EXPECT_GT(noised_at_t[t], 0) << t;
+}
+
+TEST(LevelSamplerTest, SweepRowsComeOnlyFromTheNonPolicyRows) {
+  torch::manual_seed(8);
+  SamplerSpec s = PolicySpec(0.5, /*discard=*/true);
+  s.sweep_window_fraction = 0.5;
+  const torch::Tensor lengths = torch::full({kB}, kT, torch::kInt64);
+  const LevelDraw d = DrawLevels(s, kB, kT, kM, kK, lengths);
+  int sweep = 0, policy = 0, iid = 0;
+  for (int64_t b = 0; b < kB; ++b) {
+    const int64_t in_loss = d.loss[b].sum().item<int64_t>();
+    if (in_loss == 1) {
+      ++sweep;
+    } else if (in_loss == kT * kM) {
+      ++iid;
+    } else {
+      ++policy;
+      EXPECT_EQ(d.levels[b][0][kAction].item<int64_t>(), kK - 1);
+    }
+  }
+  // Expected shares 1/2, 1/4, 1/4 of 512.
+  EXPECT_GT(policy, 200);
+  EXPECT_GT(sweep, 90);
+  EXPECT_GT(iid, 90);
+  EXPECT_LT(sweep, 170);
+}
+
 }  // namespace
 }  // namespace mdf::train
