@@ -290,6 +290,7 @@ absl::StatusOr<nlohmann::json> RunAnomalyEval(
         req.set_method(method == "sweeping" ? mdf::v1::ANOMALY_METHOD_SWEEPING
                                             : mdf::v1::ANOMALY_METHOD_GLOBAL);
         req.set_num_draws(o.draws);
+        for (const int level : o.levels) req.add_levels(level);
         req.set_seed(o.seed + static_cast<uint64_t>(w));
         MDF_ASSIGN_OR_RETURN(const mdf::v1::ScoreAnomalyResponse resp,
                              client.ScoreAnomaly(req));
@@ -413,6 +414,7 @@ absl::StatusOr<nlohmann::json> RunAnomalyEval(
         {"wrench_sigma_scale", o.wrench_sigma_scale},
         {"wrench_sigma", wrench_sigma},
         {"draws", o.draws},
+        {"levels", o.levels},
         {"reconstruction_steps", o.reconstruction_steps},
         {"random_guess", 1.0 / (T * M)}}},
       {"model",

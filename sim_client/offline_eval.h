@@ -64,6 +64,7 @@ struct AnomalyEvalOptions {
   double cloud_fraction = 0.2;    // share of pcd_partial points replaced
   double wrench_sigma_scale = 3;  // noise std = scale × per-dim data std
   int draws = 0;                  // ScoreAnomaly draws (0 = model default)
+  std::vector<int> levels;        // ScoreAnomaly levels (empty = model's)
   bool reconstruction = true;     // run the (slow) reconstruction baseline
   int reconstruction_steps = 10;  // DDIM steps of each inpainting
 };

@@ -152,6 +152,24 @@ TEST_F(OfflineEvalServerTest, AnomalyStudyScoresEveryMethodAndType) {
               DoubleNear(1.0 / 36, 1e-12));
 }
 
+TEST_F(OfflineEvalServerTest, AnomalyStudySendsItsLevelsToTheServer) {
+  AnomalyEvalOptions o;
+  o.windows = 2;
+  o.window_length = 6;
+  o.draws = 1;
+  o.reconstruction = false;
+  o.levels = {5, 20};
+  absl::StatusOr<nlohmann::json> r = RunAnomalyEval(*client_, episodes_, o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ((*r)["options"]["levels"], nlohmann::json({5, 20}));
+  // Level 0 is not a noise level: the server's validation answers, so the
+  // levels did reach it.
+  o.levels = {0};
+  r = RunAnomalyEval(*client_, episodes_, o);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument)
+      << r.status();
+}
+
 TEST_F(OfflineEvalServerTest, StateStudyComparesDecodedEstimateWithPartial) {
   StateEvalOptions o;
   o.windows = 3;
