@@ -691,6 +691,15 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   }
   MDF_RETURN_IF_ERROR(config.Validate());
   const int M = config.num_modalities(), D = config.feature_dim();
+  if (config.transformer.d_model < D) {
+    // A token carries all D feature dims; a narrower residual stream cannot
+    // pass them through, and the widest modalities (the cloud latents) are
+    // the ones dropped (RESULTS.md "Why the transformer ignored the clouds").
+    spdlog::warn(
+        "mdf: d_model {} is narrower than the {} feature dims of a token; "
+        "the model will not be able to denoise every modality",
+        config.transformer.d_model, D);
+  }
   const int K = config.schedule.num_train_steps;
   const int T = config.transformer.t_max;
   MDF_ASSIGN_OR_RETURN(
