@@ -52,14 +52,10 @@ function(mdf_add_test name)
     MDF_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     MDF_BINARY_DIR="${PROJECT_BINARY_DIR}")
   mdf_target_warnings(${name})
-  set(_serial FALSE)
-  if(ARG_RUN_SERIAL)
-    set(_serial TRUE)
-  endif()
   gtest_discover_tests(${name}
     WORKING_DIRECTORY ${PROJECT_BINARY_DIR}
     PROPERTIES LABELS "${ARG_LABELS}" TIMEOUT ${ARG_TIMEOUT}
-               RUN_SERIAL ${_serial}
+               RUN_SERIAL ${ARG_RUN_SERIAL}
     DISCOVERY_TIMEOUT 60)
 endfunction()
 

@@ -1,9 +1,9 @@
 # common/ has three small targets because model/ must never link gRPC:
-#   mdf_common          status macros, logging             (everyone)
+#   mdf_common          status macros, logging, flag lists (everyone)
 #   mdf_common_grpc     absl::Status <-> grpc::Status       (server/, client/)
 #   mdf_common_testing  StatusIs / IsOk gMock matchers      (tests only)
 mdf_add_library(mdf_common
-  SOURCES logging.cc
+  SOURCES logging.cc parse_ints.cc
   DEPS absl::status absl::statusor absl::strings spdlog::spdlog)
 
 mdf_add_library(mdf_common_grpc

@@ -9,11 +9,11 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/time.h"
 #include "client/mdf_client.h"
 #include "common/logging.h"
+#include "common/parse_ints.h"
 #include "sim_client/dataset.h"
 #include "sim_client/offline_eval.h"
 
@@ -28,7 +28,7 @@ ABSL_FLAG(double, cloud_fraction, 0.2,
 ABSL_FLAG(double, wrench_sigma_scale, 3.0,
           "anomaly: wrench noise std as a multiple of the data's per-dim std");
 ABSL_FLAG(int, draws, 0, "anomaly: ScoreAnomaly draws (0 = model default)");
-ABSL_FLAG(std::vector<std::string>, levels, {},
+ABSL_FLAG(std::string, levels, "",
           "anomaly: ScoreAnomaly noise levels, e.g. 300,500,700 (empty = the "
           "model's default levels)");
 ABSL_FLAG(bool, reconstruction, true,
@@ -104,15 +104,13 @@ int main(int argc, char** argv) {
     o.cloud_fraction = absl::GetFlag(FLAGS_cloud_fraction);
     o.wrench_sigma_scale = absl::GetFlag(FLAGS_wrench_sigma_scale);
     o.draws = absl::GetFlag(FLAGS_draws);
-    for (const std::string& level : absl::GetFlag(FLAGS_levels)) {
-      int value = 0;
-      if (!absl::SimpleAtoi(level, &value)) {
-        std::fprintf(stderr, "--levels: '%s' is not an integer\n",
-                     level.c_str());
-        return 2;
-      }
-      o.levels.push_back(value);
+    absl::StatusOr<std::vector<int>> levels =
+        mdf::ParseInts(absl::GetFlag(FLAGS_levels), "levels");
+    if (!levels.ok()) {
+      std::fprintf(stderr, "%s\n", levels.status().ToString().c_str());
+      return 2;
     }
+    o.levels = *std::move(levels);
     o.reconstruction = absl::GetFlag(FLAGS_reconstruction);
     report = mdf::sim::RunAnomalyEval(**client, episodes, o);
     if (report.ok()) {

@@ -12,10 +12,10 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "common/logging.h"
+#include "common/parse_ints.h"
 #include "common/status_macros.h"
 #include "model/train/calibrate.h"
 #include "model/train/golden.h"
@@ -122,6 +122,7 @@ ABSL_FLAG(int, max_frames, 4000,
 
 namespace {
 
+using mdf::ParseInts;
 using mdf::train::OptimOptions;
 
 OptimOptions Optim() {
@@ -139,20 +140,6 @@ OptimOptions Optim() {
   o.progress = absl::GetFlag(FLAGS_progress);
   o.seed = absl::GetFlag(FLAGS_seed);
   return o;
-}
-
-absl::StatusOr<std::vector<int>> ParseInts(const std::string& csv,
-                                           const char* flag) {
-  std::vector<int> out;
-  for (absl::string_view part : absl::StrSplit(csv, ',', absl::SkipEmpty())) {
-    int v = 0;
-    if (!absl::SimpleAtoi(part, &v)) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "--", flag, ": '", std::string(part), "' is not an integer"));
-    }
-    out.push_back(v);
-  }
-  return out;
 }
 
 absl::Status Require(const std::string& value, const char* flag) {

@@ -4,4 +4,6 @@ mdf_add_test(grpc_status_test SOURCES grpc_status_test.cc
   DEPS mdf::mdf_common_grpc mdf::mdf_common_testing)
 mdf_add_test(logging_test SOURCES logging_test.cc
   DEPS mdf::mdf_common mdf::mdf_common_testing)
+mdf_add_test(parse_ints_test SOURCES parse_ints_test.cc
+  DEPS mdf::mdf_common mdf::mdf_common_testing)
 add_subdirectory(pointcloud)
