@@ -44,7 +44,8 @@ ABSL_FLAG(int, history, 2, "synthetic: history frames h");
 ABSL_FLAG(int, horizon, 4,
           "synthetic: future steps H (actions to sample / to predict)");
 ABSL_FLAG(int, steps, 0, "DDIM steps (0 = model default)");
-ABSL_FLAG(double, eta, 0.0, "DDIM eta in [0, 1]");
+ABSL_FLAG(std::optional<double>, eta, std::nullopt,
+          "DDIM eta in [0, 1]; unset = the model's default (mdfctl info)");
 ABSL_FLAG(int64_t, seed, 1, "noise seed (-1 = server-chosen)");
 ABSL_FLAG(std::string, mode, "policy", "sample-actions: policy|world_action");
 ABSL_FLAG(bool, state_estimate, false,
@@ -98,7 +99,9 @@ absl::Status LoadJson(Request* request) {
 
 void FillSampling(mdf::v1::SamplingOptions* s) {
   s->set_steps(absl::GetFlag(FLAGS_steps));
-  s->set_eta(static_cast<float>(absl::GetFlag(FLAGS_eta)));
+  if (const std::optional<double> eta = absl::GetFlag(FLAGS_eta)) {
+    s->set_eta(static_cast<float>(*eta));
+  }
   if (absl::GetFlag(FLAGS_seed) >= 0) s->set_seed(absl::GetFlag(FLAGS_seed));
 }
 
@@ -166,10 +169,10 @@ int Run(const std::string& command, MdfClient& client) {
   if (command == "info") {
     std::cout << absl::StrFormat(
         "model %s version %d  t_max %d  K %d  "
-        "d_model %d x %d layers  sha256 %s\n",
+        "d_model %d x %d layers  sampling %d steps eta %g  sha256 %s\n",
         info->model().name(), info->model().version(), info->t_max(),
         info->num_train_steps(), info->d_model(), info->num_layers(),
-        info->checksum());
+        info->default_sampling_steps(), info->default_eta(), info->checksum());
     for (const auto& m : info->modalities()) {
       std::cout << absl::StrFormat(
           "  [%d] %-12s %-11s raw %-3d feature %-3d points %d\n", m.index(),

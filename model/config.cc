@@ -245,6 +245,10 @@ absl::Status ModelConfig::Validate() const {
                    absl::StrCat("must be in [1, ", schedule.num_train_steps,
                                 "], got ", default_sampling_steps));
   }
+  if (!(default_eta >= 0.0 && default_eta <= 1.0)) {
+    return Invalid("default_eta",
+                   absl::StrCat("must be in [0, 1], got ", default_eta));
+  }
   MDF_RETURN_IF_ERROR(CheckPositive("control_rate_hz", control_rate_hz));
   std::set<int> windows;
   for (size_t i = 0; i < monitor_calibration.size(); ++i) {
@@ -326,6 +330,8 @@ nlohmann::json ModelConfig::ToJson() const {
   j["modalities"] = std::move(mods);
   j["anomaly"] = {{"levels", anomaly.levels}, {"draws", anomaly.draws}};
   j["default_sampling_steps"] = default_sampling_steps;
+  // Only when set, so files written before the key re-serialize unchanged.
+  if (default_eta != 0.0) j["default_eta"] = default_eta;
   j["control_rate_hz"] = control_rate_hz;
   j["policy_past_actions"] =
       policy_conditions_on_past_actions ? "condition" : "discard";
@@ -421,6 +427,7 @@ absl::StatusOr<ModelConfig> ModelConfig::FromJson(const nlohmann::json& j) {
   MDF_RETURN_IF_ERROR(
       Get(j, "", "default_sampling_steps", &c.default_sampling_steps));
   MDF_RETURN_IF_ERROR(Get(j, "", "control_rate_hz", &c.control_rate_hz));
+  MDF_RETURN_IF_ERROR(GetOptional(j, "", "default_eta", &c.default_eta));
   if (j.contains("policy_past_actions")) {
     const json& p = j["policy_past_actions"];
     if (!p.is_string() || (p.get<std::string>() != "condition" &&

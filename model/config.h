@@ -17,7 +17,7 @@
 //                    "anomaly_nominal"*: {"mean", "std"},
 //                    "preprocessing"*: {PreprocessParams JSON}}],
 //    "anomaly": {"levels": [], "draws"},
-//    "default_sampling_steps", "control_rate_hz",
+//    "default_sampling_steps", "default_eta"*, "control_rate_hz",
 //    "policy_past_actions"*: "condition" | "discard",
 //    "env"*: {}, "provenance"*: {},
 //    "monitor_calibration"*: [{"window", "levels", "draws", "unobserved",
@@ -131,7 +131,11 @@ struct ModelConfig {
   std::vector<ModalityConfig> modalities;  // Model (token) order.
   AnomalyConfig anomaly;
   int default_sampling_steps = 50;  // DDIM steps, 1..K.
-  double control_rate_hz = 10.0;    // > 0.
+  // DDIM eta in [0, 1] for requests that leave it unset. Files without the
+  // key get 0 (deterministic). A policy whose chunks must explore — the
+  // peg's final-millimetre search — samples better with eta 1 (RESULTS.md).
+  double default_eta = 0.0;
+  double control_rate_hz = 10.0;  // > 0.
   // Policy mode (SampleActions, StreamControl): whether the history's
   // executed actions are condition cells ("condition", the default, and what
   // files without the key get) or discarded ("discard"). A model trained

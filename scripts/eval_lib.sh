@@ -10,19 +10,22 @@ stop_server() {
 }
 trap stop_server EXIT
 
-serve() {  # serve MODEL_NAME: starts mdf_server and waits until SERVING
+serve() {  # serve MODEL_NAME[:VERSION]: starts mdf_server, waits until SERVING
   stop_server
+  local name="${1%%:*}" version=0
+  if [[ "$1" == *:* ]]; then version="${1##*:}"; fi
   "$build/server/mdf_server" --model_repository="$root/models" \
-    --model_name="$1" --grpc_address="127.0.0.1:$port" \
+    --model_name="$name" --model_version="$version" \
+    --grpc_address="127.0.0.1:$port" \
     --metrics_address="127.0.0.1:$((port + 1000))" \
-    >"$out/server_$1.log" 2>&1 &
+    >"$out/server_${1/:/_v}.log" 2>&1 &
   server_pid=$!
   for _ in $(seq 1 120); do
     if "$build/client/mdfctl" health --target="127.0.0.1:$port" \
       --timeout_ms=500 >/dev/null 2>&1; then return 0; fi
     sleep 0.5
   done
-  cat "$out/server_$1.log"
+  cat "$out/server_${1/:/_v}.log"
   echo "eval: server for $1 not SERVING" >&2
   exit 1
 }

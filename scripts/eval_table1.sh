@@ -7,6 +7,10 @@
 #                               [--out DIR]
 # Rows: expert mdf_policy mdf_wa mdf_noisy mdf_no_wrench_test
 #       mdf_no_wrench_trained mdf_no_state binary binary_noisy policy_h1
+#       policy_h2 policy_h2_ddim
+# A model is served as NAME (newest version) or NAME:VERSION (pinned), and
+# sampled with its own defaults (steps, eta: `mdfctl info`) unless a row
+# says otherwise.
 # Env:  MDF_BUILD_DIR (default build), MDF_EVAL_PORT (default 50071),
 #       MDF_EVAL_NOISE_M (translation of the noisy rows, default 0.01 m)
 # Writes DIR/<row>.json (mdf_sim_client reports) and DIR/table1.md.
@@ -18,7 +22,7 @@ noise="${MDF_EVAL_NOISE_M:-0.01}"
 episodes=50
 seed=1000
 out="$root/results/table1"
-rows="expert,mdf_policy,mdf_wa,mdf_noisy,mdf_no_wrench_test,mdf_no_wrench_trained,mdf_no_state,binary,binary_noisy,policy_h1"
+rows="expert,mdf_policy,mdf_wa,mdf_noisy,mdf_no_wrench_test,mdf_no_wrench_trained,mdf_no_state,binary,binary_noisy,policy_h1,policy_h2,policy_h2_ddim"
 while (($#)); do
   case "$1" in
     --episodes) episodes="$2"; shift 2 ;;
@@ -33,7 +37,7 @@ mkdir -p "$out"
 # shellcheck source=scripts/eval_lib.sh
 source "$root/scripts/eval_lib.sh"
 
-run() {  # run ROW MODEL [mdf_sim_client flags...]
+run() {  # run ROW MODEL[:VERSION] [mdf_sim_client flags...]
   local row="$1" model="$2"
   shift 2
   serve "$model"
@@ -61,7 +65,10 @@ for row in "${selected[@]}"; do
     binary_noisy)
       run "$row" peg_insert_binary --estimate_state=false \
         --pcd_translate_m="$noise" ;;
-    policy_h1) run "$row" peg_insert_policy --history=1 ;;
+    policy_h1) run "$row" peg_insert_policy:2 --history=1 ;;
+    policy_h2) run "$row" peg_insert_policy:3 --history=2 --sampling_seed=1 ;;
+    policy_h2_ddim)
+      run "$row" peg_insert_policy:3 --history=2 --eta=0 --steps=10 ;;
     *) echo "unknown row $row" >&2; exit 2 ;;
   esac
 done

@@ -19,7 +19,11 @@ TABLE1_ROWS = [
     ("binary", "Binary-mask baseline (plain diffusion policy)"),
     ("binary_noisy", "Binary-mask baseline, noisy point cloud"),
     ("policy_h1", "Policy windows only, h = 1, past actions discarded "
-                  "(`peg_insert_policy`, not an MDF)"),
+                  "(`peg_insert_policy/2`, not an MDF)"),
+    ("policy_h2", "Policy windows only, h <= 2, past actions discarded, "
+                  "eta 1, 50 steps (`peg_insert_policy/3`, not an MDF)"),
+    ("policy_h2_ddim", "the same model with deterministic DDIM "
+                       "(eta 0, 10 steps)"),
 ]
 
 

@@ -28,10 +28,14 @@ ABSL_FLAG(std::string, metrics_address, "0.0.0.0:9464",
           "disables it");
 ABSL_FLAG(std::string, model_repository, MDF_DEFAULT_MODEL_REPOSITORY,
           "model repository: <dir>/<name>/<version>/model.safetensors; the "
-          "highest version is served");
+          "highest version is served unless --model_version pins one");
 ABSL_FLAG(std::string, model_name, "",
           "model to serve (a directory of --model_repository); empty = the "
           "only one there (the first by name if several)");
+ABSL_FLAG(int64_t, model_version, 0,
+          "version to serve (a <version> directory of --model_name); 0 = the "
+          "newest that loads. A pinned version is never swapped by reloads "
+          "or polling");
 ABSL_FLAG(int, max_batch_windows, 64,
           "most engine windows in one batched forward pass (continuous "
           "batching across all requests)");
@@ -100,6 +104,11 @@ int main(int argc, char** argv) {
   options.metrics_address = absl::GetFlag(FLAGS_metrics_address);
   options.models.repository = absl::GetFlag(FLAGS_model_repository);
   options.models.model_name = absl::GetFlag(FLAGS_model_name);
+  options.models.model_version = absl::GetFlag(FLAGS_model_version);
+  if (options.models.model_version < 0) {
+    spdlog::error("--model_version must be >= 0 (0 = newest)");
+    return 2;
+  }
   options.models.max_raw_cloud_points =
       absl::GetFlag(FLAGS_max_raw_cloud_points);
   options.models.poll_interval =

@@ -7,11 +7,11 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
 #include "model/run_job.h"
 #include "model/sampling_job.h"
-#include "server/model_repository.h"
 
 namespace mdf::serving {
 namespace {
@@ -130,6 +130,23 @@ absl::Status ModelManager::LoadVersion(int64_t version,
   return absl::OkStatus();
 }
 
+absl::Status ModelManager::LoadPinned(
+    const std::vector<ModelVersionPath>& versions) {
+  for (const ModelVersionPath& v : versions) {
+    if (v.version == options_.model_version) {
+      return LoadVersion(v.version, v.path);
+    }
+  }
+  std::vector<std::string> have;
+  for (const ModelVersionPath& v : versions) {
+    have.push_back(std::to_string(v.version));
+  }
+  return absl::NotFoundError(absl::StrCat(
+      "model '", name_, "' in '", options_.repository, "' has no version ",
+      options_.model_version,
+      " (versions: ", have.empty() ? "none" : absl::StrJoin(have, ", "), ")"));
+}
+
 absl::Status ModelManager::LoadInitial() {
   absl::MutexLock load_lock(&load_mu_);
   MDF_RETURN_IF_ERROR(ResolveName());
@@ -140,6 +157,7 @@ absl::Status ModelManager::LoadInitial() {
         absl::StrCat("model '", name_, "' in '", options_.repository,
                      "' has no version directory with a ", kModelFileName));
   }
+  if (options_.model_version > 0) return LoadPinned(versions);
   absl::Status last;
   for (auto it = versions.rbegin(); it != versions.rend(); ++it) {
     last = LoadVersion(it->version, it->path);
@@ -157,9 +175,13 @@ absl::Status ModelManager::Reload(bool retry_failed) {
   MDF_RETURN_IF_ERROR(ResolveName());
   MDF_ASSIGN_OR_RETURN(std::vector<ModelVersionPath> versions,
                        ListVersions(options_.repository, name_));
+  const std::shared_ptr<const ServedModel> served = current();
+  if (options_.model_version > 0) {
+    if (served != nullptr) return absl::OkStatus();
+    return LoadPinned(versions);
+  }
   if (versions.empty()) return absl::OkStatus();
   const ModelVersionPath& newest = versions.back();
-  const std::shared_ptr<const ServedModel> served = current();
   if (served != nullptr && served->version >= newest.version) {
     return absl::OkStatus();
   }

@@ -19,6 +19,7 @@
 #include <memory>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
@@ -28,6 +29,7 @@
 #include "absl/time/time.h"
 #include "mdf/v1/admin.pb.h"
 #include "server/metrics.h"
+#include "server/model_repository.h"
 #include "server/served_model.h"
 
 namespace mdf::serving {
@@ -37,6 +39,10 @@ struct ModelManagerOptions {
   // Model to serve; empty = the only model in the repository (the first by
   // name if there are several).
   std::string model_name;
+  // Version to serve; 0 = the newest that loads. A pinned version is the
+  // only one ever loaded: no fallback to older versions, and Reload/polling
+  // never swap it for a newer one (to rerun a study on an older model).
+  int64_t model_version = 0;
   // Repository rescan period; zero = no polling (explicit Reload only).
   absl::Duration poll_interval = absl::ZeroDuration();
   // Most points a raw camera cloud may carry (ServedModel).
@@ -57,15 +63,18 @@ class ModelManager {
   ModelManager& operator=(const ModelManager&) = delete;
 
   // Scans the repository and serves the highest version that loads (trying
-  // lower ones if the highest fails). NOT_FOUND if the repository or model is
-  // missing, or the error of the last version tried if none loads.
+  // lower ones if the highest fails), or the pinned model_version. NOT_FOUND
+  // if the repository, model or pinned version is missing (the message lists
+  // the versions there are), or the error of the last version tried if none
+  // loads.
   absl::Status LoadInitial();
 
   // Loads the newest version if it is newer than the served one (or nothing
   // is served) and swaps it in. OK when nothing newer exists; the load error
   // otherwise (the old version keeps serving). With `retry_failed` false
   // (polling), a version whose load already failed is not retried until its
-  // file changes.
+  // file changes. With a pinned version: OK once it is served (nothing else
+  // is ever loaded), otherwise an attempt to load it.
   absl::Status Reload(bool retry_failed = true);
 
   // Starts the poll thread (no-op without a poll interval). Idempotent.
@@ -83,6 +92,8 @@ class ModelManager {
   absl::Status LoadVersion(int64_t version, const std::string& path)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(load_mu_);
   absl::Status ResolveName() ABSL_EXCLUSIVE_LOCKS_REQUIRED(load_mu_);
+  absl::Status LoadPinned(const std::vector<ModelVersionPath>& versions)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(load_mu_);
   void PollLoop();
 
   const ModelManagerOptions options_;

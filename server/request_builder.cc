@@ -277,12 +277,13 @@ absl::StatusOr<ResolvedSampling> ResolveSampling(
                                 config.default_sampling_steps, "), got ",
                                 options.steps()));
   }
-  if (!std::isfinite(options.eta()) || options.eta() < 0.0f ||
-      options.eta() > 1.0f) {
+  if (options.has_eta() && (!std::isfinite(options.eta()) ||
+                            options.eta() < 0.0f || options.eta() > 1.0f)) {
     return Invalid(absl::StrCat(field, ".eta"),
                    absl::StrCat("must be in [0, 1], got ", options.eta()));
   }
-  r.eta = options.eta();
+  r.eta = options.has_eta() ? options.eta()
+                            : static_cast<float>(config.default_eta);
   r.seed = options.has_seed() ? options.seed() : ServerChosenSeed();
   return r;
 }

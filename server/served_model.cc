@@ -35,6 +35,7 @@ mdf::v1::ModelInfo MakeModelInfo(const std::string& name, int64_t version,
   info.set_num_layers(config.transformer.num_layers);
   info.set_num_heads(config.transformer.num_heads);
   info.set_default_sampling_steps(config.default_sampling_steps);
+  info.set_default_eta(static_cast<float>(config.default_eta));
   info.set_control_rate_hz(config.control_rate_hz);
   info.set_metadata_json(config.ToJson().dump());
   return info;

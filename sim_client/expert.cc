@@ -7,6 +7,18 @@
 
 namespace mdf::sim {
 
+nlohmann::json ToJson(const ExpertConfig& c) {
+  return {{"hole_noise_std", c.hole_noise_std},
+          {"approach_height", c.approach_height},
+          {"approach_step", c.approach_step},
+          {"descend_step", c.descend_step},
+          {"press_offset", c.press_offset},
+          {"spiral_pitch", c.spiral_pitch},
+          {"spiral_step", c.spiral_step},
+          {"search_gain", c.search_gain},
+          {"spiral_max_radius", c.spiral_max_radius}};
+}
+
 void Expert::Reset(const Cell& cell, uint64_t seed) {
   std::mt19937_64 rng(seed ^ 0x9e3779b97f4a7c15ull);
   std::normal_distribution<double> g(0.0, 1.0);
@@ -76,7 +88,7 @@ Vector6d Expert::Act(const Cell& cell) {
       a.head<2>() = config_.search_gain * (goal - tip.head<2>());
       a.z() = -0.4 * config_.press_offset;
       if (depth > 0.002) phase_ = Phase::kInsert;
-      if (rn > 0.004) spiral_angle_ = 0.0;  // start over
+      if (rn > config_.spiral_max_radius) spiral_angle_ = 0.0;  // start over
       break;
     }
     case Phase::kInsert: {

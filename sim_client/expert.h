@@ -16,6 +16,7 @@
 #include <random>
 
 #include "Eigen/Core"
+#include "nlohmann/json.hpp"
 #include "sim_client/cell.h"
 
 namespace mdf::sim {
@@ -28,12 +29,17 @@ struct ExpertConfig {
   // cover many states with the peg off the hole axis at every height (with
   // one 20 mm jump a learned policy never sees them and cannot recover).
   double approach_step = 0.008;
-  double descend_step = 0.006;   // m per policy step in free space
-  double press_offset = 0.006;   // target below the tip when in contact
-  double spiral_pitch = 0.0006;  // m per turn
-  double spiral_step = 0.0008;   // arc length per policy step (m)
-  double search_gain = 3.0;      // lateral over-drive during the search
+  double descend_step = 0.006;       // m per policy step in free space
+  double press_offset = 0.006;       // target below the tip when in contact
+  double spiral_pitch = 0.0006;      // m per turn
+  double spiral_step = 0.0008;       // arc length per policy step (m)
+  double search_gain = 3.0;          // lateral over-drive during the search
+  double spiral_max_radius = 0.004;  // m; the spiral starts over beyond it
 };
+
+// Recorded with datasets (env "expert"), so a model's provenance says which
+// demonstrations it learned from.
+nlohmann::json ToJson(const ExpertConfig& c);
 
 class Expert {
  public:

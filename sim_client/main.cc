@@ -1,7 +1,8 @@
 // mdf_sim: collect expert demonstrations, render the cell, benchmark it.
 //
 //   mdf_sim collect --episodes 20 --workers 2 --out demos.h5 [--keep-failures]
-//                   [--seed 0] [--clearance 0.0005]
+//                   [--seed 0] [--clearance 0.0005] [--expert_hole_noise_mm
+//                   0.6]
 //   mdf_sim render  --seed 0 --out DIR [--episode]
 //   mdf_sim bench   [--episodes 3] [--seed 0]
 //   mdf_sim plot-scores --report r.json [--episode_index 0] [--raw]
@@ -38,6 +39,13 @@ ABSL_FLAG(bool, keep_failures, false, "also store failed episodes");
 ABSL_FLAG(uint64_t, seed, 0, "first episode seed (episode i uses seed + i)");
 ABSL_FLAG(double, clearance, 0.0005, "diametral hole clearance (m)");
 ABSL_FLAG(double, valid_fraction, 0.1, "share of demos in /mask/valid");
+ABSL_FLAG(double, expert_hole_noise_mm, 0.6,
+          "collect: std of the expert's hole-position estimate error per axis "
+          "(mm, clipped at 2.5 std); larger values make the expert land "
+          "further off and search longer, so the demos cover those states");
+ABSL_FLAG(double, expert_spiral_max_radius_mm, 4.0,
+          "collect: the expert's spiral search starts over beyond this radius "
+          "around its estimate (mm)");
 ABSL_FLAG(bool, episode, false, "render: export every step of an episode");
 ABSL_FLAG(std::string, report, "",
           "plot-scores: mdf_sim_client --monitor report (JSON)");
@@ -84,8 +92,18 @@ absl::Status Collect() {
   const bool keep = absl::GetFlag(FLAGS_keep_failures);
   if (out.empty()) return absl::InvalidArgumentError("--out is required");
   const CellConfig config = ConfigFromFlags();
-  MDF_ASSIGN_OR_RETURN(auto writer,
-                       DatasetWriter::Create(out, ToJson(config).dump()));
+  ExpertConfig expert;
+  expert.hole_noise_std = 1e-3 * absl::GetFlag(FLAGS_expert_hole_noise_mm);
+  expert.spiral_max_radius =
+      1e-3 * absl::GetFlag(FLAGS_expert_spiral_max_radius_mm);
+  if (expert.hole_noise_std < 0 || expert.spiral_max_radius <= 0) {
+    return absl::InvalidArgumentError(
+        "--expert_hole_noise_mm must be >= 0 and "
+        "--expert_spiral_max_radius_mm > 0");
+  }
+  nlohmann::json env = ToJson(config);
+  env["expert"] = ToJson(expert);
+  MDF_ASSIGN_OR_RETURN(auto writer, DatasetWriter::Create(out, env.dump()));
 
   std::mutex mu;
   std::map<int, absl::StatusOr<EpisodeRecord>> results;  // guarded by mu
@@ -98,7 +116,7 @@ absl::Status Collect() {
         const int i = next.fetch_add(1);
         if (i >= episodes) break;
         absl::StatusOr<EpisodeRecord> r =
-            cell.ok() ? RecordExpertEpisode(**cell, seed0 + i)
+            cell.ok() ? RecordExpertEpisode(**cell, seed0 + i, expert)
                       : absl::StatusOr<EpisodeRecord>(cell.status());
         std::lock_guard<std::mutex> lock(mu);
         results.emplace(i, std::move(r));

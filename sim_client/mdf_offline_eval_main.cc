@@ -3,6 +3,7 @@
 // running mdf_server (sim_client/offline_eval.h).
 #include <cstdio>
 #include <fstream>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -36,6 +37,8 @@ ABSL_FLAG(bool, reconstruction, true,
           "calls per window)");
 ABSL_FLAG(int, history, 2, "state: observed frames per estimate");
 ABSL_FLAG(int, steps, 0, "state, policy: DDIM steps (0 = model default)");
+ABSL_FLAG(std::optional<double>, eta, std::nullopt,
+          "state, policy: DDIM eta in [0, 1] (unset = model default)");
 ABSL_FLAG(int, horizon, 8, "policy: actions per chunk");
 ABSL_FLAG(bool, estimate_state, true, "policy: also sample history pcd_full");
 ABSL_FLAG(int, max_start, 0,
@@ -130,6 +133,7 @@ int main(int argc, char** argv) {
     o.history = absl::GetFlag(FLAGS_history);
     o.horizon = absl::GetFlag(FLAGS_horizon);
     o.steps = absl::GetFlag(FLAGS_steps);
+    if (const auto eta = absl::GetFlag(FLAGS_eta)) o.eta = float(*eta);
     o.estimate_state = absl::GetFlag(FLAGS_estimate_state);
     o.max_start = absl::GetFlag(FLAGS_max_start);
     o.drop = absl::StrSplit(absl::GetFlag(FLAGS_drop), ',', absl::SkipEmpty());
@@ -141,6 +145,7 @@ int main(int argc, char** argv) {
     o.seed = absl::GetFlag(FLAGS_seed);
     o.history = absl::GetFlag(FLAGS_history);
     o.steps = absl::GetFlag(FLAGS_steps);
+    if (const auto eta = absl::GetFlag(FLAGS_eta)) o.eta = float(*eta);
     o.figure_png = absl::GetFlag(FLAGS_figure);
     report = mdf::sim::RunStateEval(**client, episodes, o);
     if (report.ok()) {

@@ -37,7 +37,8 @@ ABSL_FLAG(int, history, 2, "history frames per chunk (h)");
 ABSL_FLAG(int, horizon, 8, "actions per chunk (H); h + H <= the model's t_max");
 ABSL_FLAG(int, execute, 4, "actions executed per chunk (receding horizon)");
 ABSL_FLAG(int, steps, 0, "DDIM steps; 0 = the model's default");
-ABSL_FLAG(double, eta, 0.0, "DDIM eta");
+ABSL_FLAG(std::optional<double>, eta, std::nullopt,
+          "DDIM eta in [0, 1]; unset = the served model's default");
 ABSL_FLAG(std::string, mode, "policy", "policy or world_action");
 ABSL_FLAG(bool, estimate_state, true,
           "also sample the history's privileged full cloud (MDF's implicit "
@@ -141,8 +142,9 @@ int main(int argc, char** argv) {
   session.set_history(absl::GetFlag(FLAGS_history));
   session.set_horizon(absl::GetFlag(FLAGS_horizon));
   session.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
-  session.mutable_sampling()->set_eta(
-      static_cast<float>(absl::GetFlag(FLAGS_eta)));
+  if (const std::optional<double> eta = absl::GetFlag(FLAGS_eta)) {
+    session.mutable_sampling()->set_eta(static_cast<float>(*eta));
+  }
   session.set_estimate_state(absl::GetFlag(FLAGS_estimate_state));
   const std::string mode = absl::GetFlag(FLAGS_mode);
   if (mode == "policy") {

@@ -313,6 +313,7 @@ absl::StatusOr<nlohmann::json> RunAnomalyEval(
               }
             }
             req.mutable_sampling()->set_steps(o.reconstruction_steps);
+            req.mutable_sampling()->set_eta(0.0f);  // deterministic DDIM
             req.mutable_sampling()->set_seed(o.seed + 7919u * w + t * M + m);
             const bool cloud =
                 info.modalities(m).kind() == mdf::v1::MODALITY_KIND_POINT_CLOUD;
@@ -446,6 +447,7 @@ absl::StatusOr<nlohmann::json> RunStateEval(
     for (const auto& f : frames) *req.add_frames() = f;
     req.set_decode_cloud(true);
     req.mutable_sampling()->set_steps(o.steps);
+    if (o.eta.has_value()) req.mutable_sampling()->set_eta(*o.eta);
     req.mutable_sampling()->set_seed(o.seed + static_cast<uint64_t>(w));
     MDF_ASSIGN_OR_RETURN(const mdf::v1::EstimateStateResponse resp,
                          client.EstimateState(req));
@@ -542,6 +544,7 @@ absl::StatusOr<nlohmann::json> RunPolicyEval(
     req.set_horizon(H);
     req.set_return_state_estimate(o.estimate_state);
     req.mutable_sampling()->set_steps(o.steps);
+    if (o.eta.has_value()) req.mutable_sampling()->set_eta(*o.eta);
     req.mutable_sampling()->set_seed(o.seed + static_cast<uint64_t>(w));
     MDF_ASSIGN_OR_RETURN(const mdf::v1::SampleActionsResponse resp,
                          client.SampleActions(req));

@@ -23,6 +23,7 @@
 #define MDF_SIM_CLIENT_OFFLINE_EVAL_H_
 
 #include <cstdint>
+#include <optional>
 #include <random>
 #include <string>
 #include <vector>
@@ -66,7 +67,7 @@ struct AnomalyEvalOptions {
   int draws = 0;                  // ScoreAnomaly draws (0 = model default)
   std::vector<int> levels;        // ScoreAnomaly levels (empty = model's)
   bool reconstruction = true;     // run the (slow) reconstruction baseline
-  int reconstruction_steps = 10;  // DDIM steps of each inpainting
+  int reconstruction_steps = 10;  // DDIM steps of each inpainting (eta 0)
 };
 
 // Runs the anomaly-localization study on `episodes` (held-out demos of at
@@ -79,7 +80,8 @@ absl::StatusOr<nlohmann::json> RunAnomalyEval(
 struct StateEvalOptions {
   int windows = 100;
   int history = 2;
-  int steps = 0;  // DDIM steps (0 = model default)
+  int steps = 0;             // DDIM steps (0 = model default)
+  std::optional<float> eta;  // DDIM eta (unset = model default)
   uint64_t seed = 0;
   std::string figure_png;  // if set: partial / estimate / truth of window 0
 };
@@ -94,7 +96,8 @@ struct PolicyEvalOptions {
   int windows = 100;
   int history = 2;
   int horizon = 8;
-  int steps = 0;  // DDIM steps (0 = model default)
+  int steps = 0;             // DDIM steps (0 = model default)
+  std::optional<float> eta;  // DDIM eta (unset = model default)
   bool estimate_state = true;
   uint64_t seed = 0;
   // Window starts uniform in [1, max_start] (the approach phase, where the

@@ -5,6 +5,7 @@
 //   mdf_train ae     --data synth.h5 --out ae.safetensors
 //   mdf_train mdf    --data synth.h5 --ae ae.safetensors --out
 //   model.safetensors mdf_train golden --out_dir tests/testdata
+//   mdf_train extract-ae --model model.safetensors --out ae.safetensors
 #include <cstdio>
 #include <string>
 #include <vector>
@@ -91,6 +92,9 @@ ABSL_FLAG(double, sweep_window_fraction, 0.0,
 ABSL_FLAG(double, short_window_fraction, 0.2,
           "mdf: fraction of windows shorter than t_max.");
 ABSL_FLAG(int, sampling_steps, 50, "mdf: default DDIM steps in the file.");
+ABSL_FLAG(double, sampling_eta, 0.0,
+          "mdf: default DDIM eta in the file, in [0, 1] (requests that leave "
+          "eta unset get it; 1 lets policy chunks explore).");
 ABSL_FLAG(int, nominal_windows, 32,
           "mdf: valid windows for nominal anomaly stats (0 = skip).");
 // golden.
@@ -98,7 +102,7 @@ ABSL_FLAG(std::string, out_dir, "tests/testdata", "golden: output folder.");
 // calibrate.
 ABSL_FLAG(std::string, model, "",
           "calibrate: model file to calibrate (rewritten in place unless "
-          "--out is given).");
+          "--out is given); probe, extract-ae: the model file to read.");
 ABSL_FLAG(std::string, split, "valid",
           "calibrate: episodes to use: valid (held-out, /mask/valid), train "
           "or all.");
@@ -169,6 +173,14 @@ absl::Status Run(const std::string& command) {
         mdf::train::WriteGoldenFiles(dir, absl::GetFlag(FLAGS_seed)));
     spdlog::info("golden: wrote {}/{{{}, {}}}", dir,
                  mdf::train::kGoldenModelFile, mdf::train::kGoldenJsonFile);
+    return absl::OkStatus();
+  }
+  if (command == "extract-ae") {
+    const std::string model = absl::GetFlag(FLAGS_model);
+    MDF_RETURN_IF_ERROR(Require(model, "model"));
+    MDF_RETURN_IF_ERROR(Require(out, "out"));
+    MDF_RETURN_IF_ERROR(mdf::train::ExtractAutoencoder(model, out));
+    spdlog::info("extract-ae: wrote {} (the autoencoders of {})", out, model);
     return absl::OkStatus();
   }
   if (command == "calibrate") {
@@ -287,6 +299,7 @@ absl::Status Run(const std::string& command) {
       return absl::InvalidArgumentError("--policy_max_history must be >= 1");
     }
     o.default_sampling_steps = absl::GetFlag(FLAGS_sampling_steps);
+    o.default_eta = absl::GetFlag(FLAGS_sampling_eta);
     o.nominal_windows = absl::GetFlag(FLAGS_nominal_windows);
     o.optim = Optim();
     MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::TrainMdf(o));
@@ -296,7 +309,8 @@ absl::Status Run(const std::string& command) {
   }
   return absl::InvalidArgumentError(
       absl::StrCat("unknown command '", command,
-                   "' (synth | ae | mdf | golden | calibrate; --help)"));
+                   "' (synth | ae | mdf | golden | calibrate | probe | "
+                   "extract-ae; --help)"));
 }
 
 }  // namespace
@@ -311,6 +325,7 @@ int main(int argc, char** argv) {
       "  mdf_train golden --out_dir tests/testdata\n"
       "  mdf_train calibrate --model M.safetensors --data D.h5 [--history 2] "
       "[--out M2.safetensors]\n"
+      "  mdf_train extract-ae --model M.safetensors --out ae.safetensors\n"
       "Flags below; --helpfull adds the libraries' flags.");
   const std::vector<char*> args = absl::ParseCommandLine(argc, argv);
   if (const absl::Status s = mdf::InitLogging(absl::GetFlag(FLAGS_log_level));

@@ -135,12 +135,19 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
   torch::optim::AdamW optim(
       params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
   int start = 0;
+  // Smoothed training loss, carried through checkpoints so a resumed run —
+  // also one that only rewrites the finished model with new file defaults —
+  // reports the run's loss, not NaN.
+  double smoothed = std::numeric_limits<double>::quiet_NaN();
   if (o.resume && std::filesystem::exists(ckpt_path)) {
     torch::serialize::InputArchive in;
     in.load_from(ckpt_path);
     torch::Tensor step;
     in.read("step", step);
     start = static_cast<int>(step.item<int64_t>());
+    if (torch::Tensor loss; in.try_read("train_loss", loss)) {
+      smoothed = loss.item<double>();
+    }
     torch::NoGradGuard no_grad;
     for (size_t i = 0; i < params.size(); ++i) {
       torch::Tensor p, e;
@@ -164,6 +171,7 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
   auto save_checkpoint = [&](int step) {
     torch::serialize::OutputArchive out, optim_out;
     out.write("step", torch::tensor(int64_t{step}));
+    out.write("train_loss", torch::tensor(smoothed, torch::kFloat64));
     for (size_t i = 0; i < params.size(); ++i) {
       out.write(absl::StrCat("param/", i), params[i].detach());
       out.write(absl::StrCat("ema/", i), ema_params[i].detach());
@@ -177,7 +185,6 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
 
   ProgressBar bar(label, o.steps, o.progress);
   const auto t0 = std::chrono::steady_clock::now();
-  double smoothed = std::numeric_limits<double>::quiet_NaN();
   double valid = std::numeric_limits<double>::quiet_NaN();
   int step = start;
   for (; step < o.steps; ++step) {
@@ -219,6 +226,8 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
     }
   }
   bar.Finish();
+  // No step ran (resumed at the end): still report the model's valid loss.
+  if (start >= o.steps) valid = hooks.valid_loss();
   TrainReport r;
   r.steps = step;
   r.train_loss = smoothed;
@@ -629,6 +638,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   ModelConfig config;
   config.transformer = o.transformer;
   config.default_sampling_steps = o.default_sampling_steps;
+  config.default_eta = o.default_eta;
   config.policy_conditions_on_past_actions = !o.discard_past_actions;
   config.env = ParseOrString(data.env_json);
   if (config.env.is_object() && config.env.contains("control_rate_hz") &&
@@ -946,6 +956,54 @@ void SetTorchThreads(int threads) {
   setenv("OPENBLAS_NUM_THREADS", "1", /*overwrite=*/1);
   if (openblas_set_num_threads != nullptr) openblas_set_num_threads(1);
   torch::set_num_threads(std::max(1, threads));
+}
+
+absl::Status ExtractAutoencoder(const std::string& model_path,
+                                const std::string& out_path) {
+  MDF_ASSIGN_OR_RETURN(const std::string bytes, ReadFileBytes(model_path));
+  MDF_ASSIGN_OR_RETURN(SafetensorsContents c, ParseSafetensors(bytes));
+  if (c.metadata["format"] != kModelFormat) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        model_path, " is not an MDF model file (format '", c.metadata["format"],
+        "', expected '", kModelFormat, "')"));
+  }
+  const nlohmann::json config =
+      nlohmann::json::parse(c.metadata["config"], nullptr, false);
+  if (config.is_discarded() || !config.contains("modalities")) {
+    return absl::DataLossError(absl::StrCat(model_path, ": bad config JSON"));
+  }
+  nlohmann::json mods = nlohmann::json::array();
+  for (const auto& m : config["modalities"]) {
+    if (m.value("kind", "") != "point_cloud") continue;
+    mods.push_back({{"name", m["name"]},
+                    {"feature_dim", m["feature_dim"]},
+                    {"num_points", m["num_points"]},
+                    {"cloud_center", m["cloud_center"]},
+                    {"cloud_scale", m["cloud_scale"]}});
+  }
+  if (mods.empty()) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        model_path, " has no point-cloud modality: nothing to extract"));
+  }
+  TensorMap tensors;
+  for (auto& [name, t] : c.tensors) {
+    if (absl::StartsWith(name, "pcd.")) tensors.emplace(name, std::move(t));
+  }
+  nlohmann::json provenance =
+      config.value("provenance", nlohmann::json::object())
+          .value("ae_provenance", nlohmann::json::object());
+  provenance["extracted_from"] = model_path;
+  const nlohmann::json cfg = {{"pcd", config["pcd"]},
+                              {"schedule", config["schedule"]},
+                              {"modalities", mods},
+                              {"env", config.value("env", nlohmann::json())},
+                              {"provenance", provenance}};
+  MDF_ASSIGN_OR_RETURN(
+      const std::string out,
+      SerializeSafetensors(tensors, {{"format", kAeFormat},
+                                     {"format_version", kAeFormatVersion},
+                                     {"config", cfg.dump()}}));
+  return WriteFileBytes(out_path, out);
 }
 
 absl::StatusOr<TrainReport> TrainAutoencoder(const AeOptions& options) {

@@ -111,6 +111,7 @@ struct MdfOptions {
   // [2, t_max - 1]), so every T <= t_max is seen.
   double short_window_fraction = 0.2;
   int default_sampling_steps = 50;
+  double default_eta = 0.0;  // DDIM eta in [0, 1] recorded in the file.
   int nominal_windows = 32;  // Valid windows for anomaly stats; 0 = skip.
   OptimOptions optim;
 };
@@ -130,6 +131,17 @@ void SetTorchThreads(int threads);
 
 absl::StatusOr<TrainReport> TrainAutoencoder(const AeOptions& options);
 absl::StatusOr<TrainReport> TrainMdf(const MdfOptions& options);
+
+// Writes the stage-1 autoencoder file that `model_path` (an MDF model file)
+// was trained with: its point-cloud encoders and decoders (tensors `pcd.*`),
+// their normalization, decoder and schedule config, and the autoencoder's
+// provenance from the model's, plus `extracted_from`. A new MDF trained with
+// `--ae` on it shares the model's latent space without retraining stage 1.
+// Errors: the file's own read/parse errors; INVALID_ARGUMENT for a file that
+// is not an MDF model (e.g. already an autoencoder file);
+// FAILED_PRECONDITION for a model without point-cloud modalities.
+absl::Status ExtractAutoencoder(const std::string& model_path,
+                                const std::string& out_path);
 
 }  // namespace mdf::train
 

@@ -107,6 +107,26 @@ TEST(ModelConfigTest, PolicyPastActionsRoundTripsAndDefaultsToCondition) {
                        HasSubstr("policy_past_actions")));
 }
 
+TEST(ModelConfigTest, DefaultEtaRoundTripsAndOlderFilesGetDeterministicDdim) {
+  ModelConfig c = TinyConfig();
+  EXPECT_EQ(c.default_eta, 0.0);
+  nlohmann::json j = c.ToJson();
+  EXPECT_FALSE(j.contains("default_eta"));  // Older files re-serialize as is.
+  c.default_eta = 1.0;
+  j = c.ToJson();
+  absl::StatusOr<ModelConfig> back = ModelConfig::FromJson(j);
+  ASSERT_THAT(back, IsOk());
+  EXPECT_EQ(back->default_eta, 1.0);
+  j.erase("default_eta");
+  back = ModelConfig::FromJson(j);
+  ASSERT_THAT(back, IsOk());
+  EXPECT_EQ(back->default_eta, 0.0);
+  j["default_eta"] = 1.5;
+  EXPECT_THAT(ModelConfig::FromJson(j),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("default_eta must be in [0, 1], got 1.5")));
+}
+
 // ---- Camera preprocessing parameters (issue 9) -----------------------------
 
 pointcloud::PreprocessParams CameraParams(int n) {

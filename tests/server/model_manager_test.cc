@@ -91,6 +91,46 @@ TEST(ModelManagerTest, PollingSwapsInNewVersionsAndKeepsOldOnFailure) {
   EXPECT_EQ(manager.current()->version, 2);
 }
 
+TEST(ModelManagerTest, PinnedVersionIsServedAndNeverSwapped) {
+  testing::TempDir repo;
+  testing::WriteTestModel(repo.path(), "m", 1);
+  testing::WriteTestModel(repo.path(), "m", 2, /*seed=*/9);
+  ModelManagerOptions options = Options(repo.path());
+  options.model_version = 1;
+  ModelManager manager(options, nullptr);
+  ASSERT_THAT(manager.LoadInitial(), IsOk());
+  EXPECT_EQ(manager.current()->version, 1);
+  // A newer version appears: Reload (the admin RPC, polling) keeps the pin.
+  testing::WriteTestModel(repo.path(), "m", 3, /*seed=*/10);
+  ASSERT_THAT(manager.Reload(), IsOk());
+  EXPECT_EQ(manager.current()->version, 1);
+  EXPECT_EQ(manager.status().serving().version(), 1);
+}
+
+TEST(ModelManagerTest,
+     PinnedVersionThatIsMissingOrBrokenIsAnErrorNotAFallback) {
+  testing::TempDir repo;
+  testing::WriteTestModel(repo.path(), "m", 1);
+  testing::WriteTestModel(repo.path(), "m", 2, /*seed=*/9);
+  ModelManagerOptions options = Options(repo.path());
+  options.model_version = 5;
+  ModelManager missing(options, nullptr);
+  EXPECT_THAT(missing.LoadInitial(),
+              StatusIs(absl::StatusCode::kNotFound,
+                       HasSubstr("has no version 5 (versions: 1, 2)")));
+  EXPECT_EQ(missing.current(), nullptr);
+
+  std::filesystem::create_directories(repo.path() + "/m/3");
+  ASSERT_THAT(
+      WriteFileBytes(repo.path() + "/m/3/model.safetensors", "not a model"),
+      IsOk());
+  options.model_version = 3;
+  ModelManager broken(options, nullptr);
+  EXPECT_FALSE(broken.LoadInitial().ok());
+  EXPECT_EQ(broken.current(), nullptr);  // Not version 2 instead.
+  EXPECT_EQ(broken.status().last_attempted_version(), 3);
+}
+
 TEST(ModelManagerTest, WarmUpRunsASampleOnTheModel) {
   testing::TempDir repo;
   const std::string path = testing::WriteTestModel(repo.path(), "m", 1);

@@ -166,6 +166,33 @@ TEST_F(RequestBuilderTest, AbsentSensorIsForbiddenAndEmptyFramesRejected) {
                HasSubstr("frame: frame is empty")));
 }
 
+TEST_F(RequestBuilderTest, UnsetSamplingFieldsTakeTheModelsDefaults) {
+  ModelConfig config = testing::ServingTestConfig();
+  config.default_eta = 1.0;
+  const std::string path =
+      testing::WriteTestModel(dir_.path(), "eta1", 1, 1, config);
+  absl::StatusOr<std::shared_ptr<const Model>> model = Model::Load(path);
+  ASSERT_THAT(model, IsOk());
+  EXPECT_EQ(MakeModelInfo("eta1", 1, **model).default_eta(), 1.0f);
+
+  mdf::v1::SamplingOptions options;
+  absl::StatusOr<ResolvedSampling> r =
+      ResolveSampling(**model, options, "sampling");
+  ASSERT_THAT(r, IsOk());
+  EXPECT_EQ(r->eta, 1.0f);
+  EXPECT_EQ(r->steps, config.default_sampling_steps);
+  // An explicit 0 is deterministic DDIM, not "unset".
+  options.set_eta(0.0f);
+  r = ResolveSampling(**model, options, "sampling");
+  ASSERT_THAT(r, IsOk());
+  EXPECT_EQ(r->eta, 0.0f);
+  // A model that does not say samples deterministically.
+  options.clear_eta();
+  r = ResolveSampling(*served_.model, options, "sampling");
+  ASSERT_THAT(r, IsOk());
+  EXPECT_EQ(r->eta, 0.0f);
+}
+
 TEST_F(RequestBuilderTest, ModelInfoListsModalitiesInModelOrder) {
   const mdf::v1::ModelInfo& info = served_.info;
   ASSERT_EQ(info.modalities_size(), kM);

@@ -13,6 +13,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "model/model.h"
+#include "model/safetensors.h"
 #include "model/train/h5_dataset.h"
 #include "model/train/synth.h"
 
@@ -127,6 +128,18 @@ TEST_F(TrainerTest, ResumeContinuesFromTheCheckpoint) {
   auto model = Model::Load(mo.out_path);
   ASSERT_THAT(model, IsOk());
   EXPECT_EQ((*model)->config().provenance.at("steps"), 9);
+  // Resuming a finished run only rewrites the file (e.g. with new sampling
+  // defaults) and keeps the run's losses in its provenance.
+  mo.default_eta = 1.0;
+  report = TrainMdf(mo);
+  ASSERT_THAT(report, IsOk());
+  EXPECT_EQ(report->steps, 9);
+  EXPECT_TRUE(std::isfinite(report->train_loss));
+  EXPECT_TRUE(std::isfinite(report->valid_loss));
+  model = Model::Load(mo.out_path);
+  ASSERT_THAT(model, IsOk());
+  EXPECT_EQ((*model)->config().default_eta, 1.0);
+  EXPECT_TRUE((*model)->config().provenance.at("train_loss").is_number());
 }
 
 TEST_F(TrainerTest, BinaryMaskBaselineTrainsWithoutPointClouds) {
@@ -179,6 +192,68 @@ TEST_F(TrainerTest, ErrorsNameTheProblem) {
   mo = Mdf(ok.out_path, "err2.safetensors");
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
                                      HasSubstr("mdf_train ae")));
+}
+
+TEST_F(TrainerTest, ExtractedAutoencoderEqualsTheOneTheModelWasTrainedWith) {
+  const AeOptions ae = Ae("extract_src_ae.safetensors");
+  ASSERT_THAT(TrainAutoencoder(ae), IsOk());
+  const MdfOptions first = Mdf(ae.out_path, "extract_first.safetensors");
+  ASSERT_THAT(TrainMdf(first), IsOk());
+  const std::string extracted =
+      ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_extracted_ae";
+  ASSERT_THAT(ExtractAutoencoder(first.out_path, extracted), IsOk());
+
+  // Same tensors, bit for bit, as the stage-1 file.
+  auto read = [](const std::string& path) {
+    auto bytes = ReadFileBytes(path);
+    EXPECT_THAT(bytes, IsOk());
+    auto c = ParseSafetensors(*bytes);
+    EXPECT_THAT(c, IsOk());
+    return *std::move(c);
+  };
+  const SafetensorsContents original = read(ae.out_path);
+  const SafetensorsContents copy = read(extracted);
+  ASSERT_EQ(copy.tensors.size(), original.tensors.size());
+  for (const auto& [name, t] : original.tensors) {
+    ASSERT_TRUE(copy.tensors.contains(name)) << name;
+    EXPECT_EQ(copy.tensors.at(name).shape, t.shape) << name;
+    EXPECT_EQ(copy.tensors.at(name).data, t.data) << name;
+  }
+  const auto config = nlohmann::json::parse(copy.metadata.at("config"));
+  EXPECT_EQ(config.at("provenance").at("steps"), 3);
+  EXPECT_EQ(config.at("provenance").at("extracted_from"), first.out_path);
+
+  // A second MDF trained on it encodes clouds exactly as the first.
+  const MdfOptions second = Mdf(extracted, "extract_second.safetensors");
+  ASSERT_THAT(TrainMdf(second), IsOk());
+  auto a = Model::Load(first.out_path);
+  auto b = Model::Load(second.out_path);
+  ASSERT_THAT(a, IsOk());
+  ASSERT_THAT(b, IsOk());
+  for (int m : {0, 1}) {
+    EXPECT_EQ((*a)->config().modalities[m].cloud_center,
+              (*b)->config().modalities[m].cloud_center);
+    EXPECT_EQ((*a)->config().modalities[m].mean,
+              (*b)->config().modalities[m].mean);
+  }
+}
+
+TEST_F(TrainerTest, ExtractAutoencoderRejectsFilesWithoutOne) {
+  const AeOptions ae = Ae("extract_err_ae.safetensors");
+  ASSERT_THAT(TrainAutoencoder(ae), IsOk());
+  const std::string out = ::testing::TempDir() + "/" +
+                          std::to_string(::getpid()) + "_extract_err_out";
+  EXPECT_THAT(ExtractAutoencoder(ae.out_path, out),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("not an MDF model file")));
+  MdfOptions mo = Mdf("", "extract_err_nopcd.safetensors");
+  mo.modalities = {"wrench", "action", "proprio", "reward"};
+  ASSERT_THAT(TrainMdf(mo), IsOk());
+  EXPECT_THAT(ExtractAutoencoder(mo.out_path, out),
+              StatusIs(absl::StatusCode::kFailedPrecondition,
+                       HasSubstr("no point-cloud modality")));
+  EXPECT_THAT(ExtractAutoencoder(out + "_missing", out),
+              StatusIs(absl::StatusCode::kNotFound));
 }
 
 // A dataset whose env config records the camera preprocessing (as the
