@@ -735,35 +735,36 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
   const auto& so = options.session;
   std::vector<std::string> absent(so.absent_modalities().begin(),
                                   so.absent_modalities().end());
-  return {
-      {"options",
-       {{"history", so.history()},
-        {"horizon", so.horizon()},
-        {"mode", mdf::v1::SampleMode_Name(so.mode())},
-        {"steps", so.sampling().steps()},
-        // null: the served model's default (ModelInfo.default_eta).
-        {"eta", so.sampling().has_eta() ? nlohmann::json(so.sampling().eta())
-                                        : nlohmann::json(nullptr)},
-        {"estimate_state", so.estimate_state()},
-        {"absent_modalities", absent},
-        {"execute_actions", options.execute_actions},
-        {"raw_clouds", options.raw_clouds},
-        {"sampling_seed", so.sampling().has_seed()
-                              ? nlohmann::json(so.sampling().seed())
-                              : nlohmann::json(nullptr)},
-        {"pcd_translate_m", options.corruption.translate_m},
-        {"pcd_jitter_m", options.corruption.jitter_m},
-        {"pcd_dropout", options.corruption.dropout}}},
-      {"summary",
-       {{"episodes", summary.episodes},
-        {"successes", summary.successes},
-        {"success_rate", summary.success_rate},
-        {"ci95", {summary.ci95_low, summary.ci95_high}},
-        {"mean_insertion_s", summary.mean_insertion_s},
-        {"chunk_latency_p50_s", summary.latency_p50_s},
-        {"chunk_latency_p99_s", summary.latency_p99_s},
-        {"chunk_latency_max_s", summary.latency_max_s}}},
-      {"episodes", episodes}};
+  // null: the served model's default (ModelInfo.default_eta).
+  const nlohmann::json eta = so.sampling().has_eta()
+                                 ? nlohmann::json(so.sampling().eta())
+                                 : nlohmann::json(nullptr);
+  return {{"options",
+           {{"history", so.history()},
+            {"horizon", so.horizon()},
+            {"mode", mdf::v1::SampleMode_Name(so.mode())},
+            {"steps", so.sampling().steps()},
+            {"eta", eta},
+            {"estimate_state", so.estimate_state()},
+            {"absent_modalities", absent},
+            {"execute_actions", options.execute_actions},
+            {"raw_clouds", options.raw_clouds},
+            {"sampling_seed", so.sampling().has_seed()
+                                  ? nlohmann::json(so.sampling().seed())
+                                  : nlohmann::json(nullptr)},
+            {"pcd_translate_m", options.corruption.translate_m},
+            {"pcd_jitter_m", options.corruption.jitter_m},
+            {"pcd_dropout", options.corruption.dropout}}},
+          {"summary",
+           {{"episodes", summary.episodes},
+            {"successes", summary.successes},
+            {"success_rate", summary.success_rate},
+            {"ci95", {summary.ci95_low, summary.ci95_high}},
+            {"mean_insertion_s", summary.mean_insertion_s},
+            {"chunk_latency_p50_s", summary.latency_p50_s},
+            {"chunk_latency_p99_s", summary.latency_p99_s},
+            {"chunk_latency_max_s", summary.latency_max_s}}},
+          {"episodes", episodes}};
 }
 
 }  // namespace

@@ -1,8 +1,8 @@
 // mdf_sim: collect expert demonstrations, render the cell, benchmark it.
 //
 //   mdf_sim collect --episodes 20 --workers 2 --out demos.h5 [--keep-failures]
-//                   [--seed 0] [--clearance 0.0005] [--expert_hole_noise_mm
-//                   0.6]
+//                   [--seed 0] [--clearance 0.0005]
+//                   [--expert_hole_noise_mm 0.6]
 //   mdf_sim render  --seed 0 --out DIR [--episode]
 //   mdf_sim bench   [--episodes 3] [--seed 0]
 //   mdf_sim plot-scores --report r.json [--episode_index 0] [--raw]

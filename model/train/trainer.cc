@@ -332,6 +332,40 @@ std::string CheckpointPath(const std::string& out) { return out + ".ckpt"; }
 
 // ------------------------------------------------------------ stage 1: AE
 
+// Writes a stage-1 file (read back by ReadAeFile): the autoencoders'
+// tensors and what a stage-2 run takes from `config` — decoder and schedule
+// config, each point-cloud modality's latent size and normalization.
+absl::Status WriteAeFile(const std::string& path, const TensorMap& tensors,
+                         const ModelConfig& config, const nlohmann::json& env,
+                         const nlohmann::json& provenance) {
+  nlohmann::json mods = nlohmann::json::array();
+  for (const auto& mc : config.modalities) {
+    if (mc.kind != ModalityKind::kPointCloud) continue;
+    mods.push_back({{"name", mc.name},
+                    {"feature_dim", mc.feature_dim},
+                    {"num_points", mc.num_points},
+                    {"cloud_center", mc.cloud_center},
+                    {"cloud_scale", mc.cloud_scale}});
+  }
+  const nlohmann::json cfg = {
+      {"pcd",
+       {{"decoder_hidden_dim", config.pcd.decoder_hidden_dim},
+        {"decoder_time_dim", config.pcd.decoder_time_dim}}},
+      {"schedule",
+       {{"type", config.schedule.type},
+        {"num_train_steps", config.schedule.num_train_steps},
+        {"max_beta", config.schedule.max_beta}}},
+      {"modalities", mods},
+      {"env", env},
+      {"provenance", provenance}};
+  MDF_ASSIGN_OR_RETURN(
+      const std::string bytes,
+      SerializeSafetensors(tensors, {{"format", kAeFormat},
+                                     {"format_version", kAeFormatVersion},
+                                     {"config", cfg.dump()}}));
+  return WriteFileBytes(path, bytes);
+}
+
 absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
   if (o.modalities.empty()) {
     return absl::InvalidArgumentError("ae: no point-cloud modality given");
@@ -461,46 +495,23 @@ absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
               CheckpointPath(o.out_path), hooks));
   report.num_train_windows = train_clouds[0].size(0);
 
-  nlohmann::json mods = nlohmann::json::array();
-  for (const auto& mc : config.modalities) {
-    mods.push_back({{"name", mc.name},
-                    {"feature_dim", mc.feature_dim},
-                    {"num_points", mc.num_points},
-                    {"cloud_center", mc.cloud_center},
-                    {"cloud_scale", mc.cloud_scale}});
-  }
-  const nlohmann::json cfg = {
-      {"pcd",
-       {{"decoder_hidden_dim", o.pcd.decoder_hidden_dim},
-        {"decoder_time_dim", o.pcd.decoder_time_dim}}},
-      {"schedule",
-       {{"type", config.schedule.type},
-        {"num_train_steps", o.num_train_steps},
-        {"max_beta", config.schedule.max_beta}}},
-      {"modalities", mods},
-      {"env", ParseOrString(data.env_json)},
-      {"provenance",
-       {{"stage", "ae"},
-        {"data", o.data_path},
-        {"train_episodes", train.size()},
-        {"valid_episodes", valid.size()},
-        {"train_clouds", report.num_train_windows},
-        {"seed", o.optim.seed},
-        {"steps", report.steps},
-        {"batch_size", o.optim.batch_size},
-        {"lr", o.optim.lr},
-        {"decoder_points", P},
-        {"train_loss", report.train_loss},
-        {"valid_loss", std::isfinite(report.valid_loss)
-                           ? nlohmann::json(report.valid_loss)
-                           : nlohmann::json(nullptr)}}}};
-  MDF_ASSIGN_OR_RETURN(
-      const std::string bytes,
-      SerializeSafetensors(ModuleTensors(*ema),
-                           {{"format", kAeFormat},
-                            {"format_version", kAeFormatVersion},
-                            {"config", cfg.dump()}}));
-  MDF_RETURN_IF_ERROR(WriteFileBytes(o.out_path, bytes));
+  const nlohmann::json provenance = {
+      {"stage", "ae"},
+      {"data", o.data_path},
+      {"train_episodes", train.size()},
+      {"valid_episodes", valid.size()},
+      {"train_clouds", report.num_train_windows},
+      {"seed", o.optim.seed},
+      {"steps", report.steps},
+      {"batch_size", o.optim.batch_size},
+      {"lr", o.optim.lr},
+      {"decoder_points", P},
+      {"train_loss", report.train_loss},
+      {"valid_loss", std::isfinite(report.valid_loss)
+                         ? nlohmann::json(report.valid_loss)
+                         : nlohmann::json(nullptr)}};
+  MDF_RETURN_IF_ERROR(WriteAeFile(o.out_path, ModuleTensors(*ema), config,
+                                  ParseOrString(data.env_json), provenance));
   spdlog::info("ae: wrote {} ({} steps, train loss {:.4f}, valid {:.4f})",
                o.out_path, report.steps, report.train_loss, report.valid_loss);
   return report;
@@ -967,21 +978,16 @@ absl::Status ExtractAutoencoder(const std::string& model_path,
         model_path, " is not an MDF model file (format '", c.metadata["format"],
         "', expected '", kModelFormat, "')"));
   }
-  const nlohmann::json config =
+  const nlohmann::json json =
       nlohmann::json::parse(c.metadata["config"], nullptr, false);
-  if (config.is_discarded() || !config.contains("modalities")) {
+  if (json.is_discarded()) {
     return absl::DataLossError(absl::StrCat(model_path, ": bad config JSON"));
   }
-  nlohmann::json mods = nlohmann::json::array();
-  for (const auto& m : config["modalities"]) {
-    if (m.value("kind", "") != "point_cloud") continue;
-    mods.push_back({{"name", m["name"]},
-                    {"feature_dim", m["feature_dim"]},
-                    {"num_points", m["num_points"]},
-                    {"cloud_center", m["cloud_center"]},
-                    {"cloud_scale", m["cloud_scale"]}});
-  }
-  if (mods.empty()) {
+  MDF_ASSIGN_OR_RETURN(const ModelConfig config, ModelConfig::FromJson(json));
+  if (std::none_of(config.modalities.begin(), config.modalities.end(),
+                   [](const ModalityConfig& m) {
+                     return m.kind == ModalityKind::kPointCloud;
+                   })) {
     return absl::FailedPreconditionError(absl::StrCat(
         model_path, " has no point-cloud modality: nothing to extract"));
   }
@@ -990,20 +996,9 @@ absl::Status ExtractAutoencoder(const std::string& model_path,
     if (absl::StartsWith(name, "pcd.")) tensors.emplace(name, std::move(t));
   }
   nlohmann::json provenance =
-      config.value("provenance", nlohmann::json::object())
-          .value("ae_provenance", nlohmann::json::object());
+      config.provenance.value("ae_provenance", nlohmann::json::object());
   provenance["extracted_from"] = model_path;
-  const nlohmann::json cfg = {{"pcd", config["pcd"]},
-                              {"schedule", config["schedule"]},
-                              {"modalities", mods},
-                              {"env", config.value("env", nlohmann::json())},
-                              {"provenance", provenance}};
-  MDF_ASSIGN_OR_RETURN(
-      const std::string out,
-      SerializeSafetensors(tensors, {{"format", kAeFormat},
-                                     {"format_version", kAeFormatVersion},
-                                     {"config", cfg.dump()}}));
-  return WriteFileBytes(out_path, out);
+  return WriteAeFile(out_path, tensors, config, config.env, provenance);
 }
 
 absl::StatusOr<TrainReport> TrainAutoencoder(const AeOptions& options) {

@@ -91,13 +91,19 @@ TEST(ModelManagerTest, PollingSwapsInNewVersionsAndKeepsOldOnFailure) {
   EXPECT_EQ(manager.current()->version, 2);
 }
 
-TEST(ModelManagerTest, PinnedVersionIsServedAndNeverSwapped) {
-  testing::TempDir repo;
+// Options pinning `version` on a repository holding m/1 and m/2.
+ModelManagerOptions PinnedOnTwoVersions(const testing::TempDir& repo,
+                                        int64_t version) {
   testing::WriteTestModel(repo.path(), "m", 1);
   testing::WriteTestModel(repo.path(), "m", 2, /*seed=*/9);
   ModelManagerOptions options = Options(repo.path());
-  options.model_version = 1;
-  ModelManager manager(options, nullptr);
+  options.model_version = version;
+  return options;
+}
+
+TEST(ModelManagerTest, PinnedVersionIsServedAndNeverSwapped) {
+  testing::TempDir repo;
+  ModelManager manager(PinnedOnTwoVersions(repo, 1), nullptr);
   ASSERT_THAT(manager.LoadInitial(), IsOk());
   EXPECT_EQ(manager.current()->version, 1);
   // A newer version appears: Reload (the admin RPC, polling) keeps the pin.
@@ -110,10 +116,7 @@ TEST(ModelManagerTest, PinnedVersionIsServedAndNeverSwapped) {
 TEST(ModelManagerTest,
      PinnedVersionThatIsMissingOrBrokenIsAnErrorNotAFallback) {
   testing::TempDir repo;
-  testing::WriteTestModel(repo.path(), "m", 1);
-  testing::WriteTestModel(repo.path(), "m", 2, /*seed=*/9);
-  ModelManagerOptions options = Options(repo.path());
-  options.model_version = 5;
+  ModelManagerOptions options = PinnedOnTwoVersions(repo, 5);
   ModelManager missing(options, nullptr);
   EXPECT_THAT(missing.LoadInitial(),
               StatusIs(absl::StatusCode::kNotFound,
