@@ -1,18 +1,27 @@
 #!/usr/bin/env bash
-# RESULTS.md history study: closed-loop success of models/peg_insert vs the
-# history length h = 1..8 with the same weights (horizon H = min(8, t_max-h),
+# RESULTS.md history study: closed-loop success of one model vs the history
+# length h = 1..8 with the same weights (horizon H = min(8, t_max-h),
 # executing min(4, H) actions per chunk), on held-out seeds 1000...
 #
-# Usage: scripts/eval_history.sh [--episodes N] [--out DIR]
+# Usage: scripts/eval_history.sh [--episodes N] [--model NAME[:VERSION]]
+#                                [--histories 1,2,...] [--out DIR]
+# The model defaults to peg_insert (newest version), sampled with its own
+# defaults (steps, eta).
+# Env:  MDF_BUILD_DIR (default build), MDF_EVAL_REPOSITORY (default models),
+#       MDF_EVAL_PORT (default 50075)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="${MDF_BUILD_DIR:-$root/build}"
 port="${MDF_EVAL_PORT:-50075}"
 episodes=50
+model=peg_insert
+histories="1,2,3,4,5,6,7,8"
 out="$root/results/history"
 while (($#)); do
   case "$1" in
     --episodes) episodes="$2"; shift 2 ;;
+    --model) model="$2"; shift 2 ;;
+    --histories) histories="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
@@ -20,9 +29,10 @@ done
 mkdir -p "$out"
 # shellcheck source=scripts/eval_lib.sh
 source "$root/scripts/eval_lib.sh"
-serve peg_insert
+serve "$model"
 t_max=10
-for h in 1 2 3 4 5 6 7 8; do
+IFS=',' read -ra hs <<<"$histories"
+for h in "${hs[@]}"; do
   H=$((t_max - h < 8 ? t_max - h : 8))
   ex=$((H < 4 ? H : 4))
   echo "eval: history $h horizon $H execute $ex"

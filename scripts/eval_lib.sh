@@ -1,5 +1,7 @@
 # Shared by the eval scripts: start/stop an mdf_server on one model of the
-# bundled repository (models/). Source it; needs $root, $build, $port, $out.
+# bundled repository (models/, or $MDF_EVAL_REPOSITORY: a repository of
+# candidate models laid out the same way). Source it; needs $root, $build,
+# $port, $out.
 server_pid=""
 stop_server() {
   if [[ -n "$server_pid" ]]; then
@@ -14,7 +16,8 @@ serve() {  # serve MODEL_NAME[:VERSION]: starts mdf_server, waits until SERVING
   stop_server
   local name="${1%%:*}" version=0
   if [[ "$1" == *:* ]]; then version="${1##*:}"; fi
-  "$build/server/mdf_server" --model_repository="$root/models" \
+  "$build/server/mdf_server" \
+    --model_repository="${MDF_EVAL_REPOSITORY:-$root/models}" \
     --model_name="$name" --model_version="$version" \
     --grpc_address="127.0.0.1:$port" \
     --metrics_address="127.0.0.1:$((port + 1000))" \

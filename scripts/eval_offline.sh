@@ -6,7 +6,8 @@
 # (eta 0) whatever the model's sampling defaults.
 #
 # Usage: scripts/eval_offline.sh [--windows N] [--out DIR] [--model M[:V]]
-# Env:   MDF_BUILD_DIR (default build), MDF_EVAL_PORT (default 50073)
+# Env:   MDF_BUILD_DIR (default build), MDF_EVAL_REPOSITORY (default models),
+#        MDF_EVAL_PORT (default 50073)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="${MDF_BUILD_DIR:-$root/build}"

@@ -11,7 +11,8 @@
 # A model is served as NAME (newest version) or NAME:VERSION (pinned), and
 # sampled with its own defaults (steps, eta: `mdfctl info`) unless a row
 # says otherwise.
-# Env:  MDF_BUILD_DIR (default build), MDF_EVAL_PORT (default 50071),
+# Env:  MDF_BUILD_DIR (default build), MDF_EVAL_REPOSITORY (default models),
+#       MDF_EVAL_PORT (default 50071),
 #       MDF_EVAL_NOISE_M (translation of the noisy rows, default 0.01 m)
 # Writes DIR/<row>.json (mdf_sim_client reports) and DIR/table1.md.
 set -euo pipefail

@@ -71,11 +71,14 @@ LevelDraw DrawLevels(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
     // Binary mask: clean history, future actions at one shared level, future
     // observations at level K-1 (what inference gives them: discard cells; a
     // plain diffusion policy never sees future observations).
-    const torch::Tensor split =
-        (torch::rand({B}) * (lengths - 1).to(torch::kFloat32))
-            .floor()
-            .to(torch::kInt64) +
-        1;  // [1, T_b - 1]
+    const torch::Tensor max_h =
+        s.binary_max_history > 0
+            ? torch::clamp_max(lengths - 1, s.binary_max_history)
+            : lengths - 1;
+    const torch::Tensor split = (torch::rand({B}) * max_h.to(torch::kFloat32))
+                                    .floor()
+                                    .to(torch::kInt64) +
+                                1;  // [1, max_h]
     return PolicyBlocks(s, B, T, M, K, split, valid_t, /*with_state=*/false);
   }
   LevelDraw d;

@@ -29,8 +29,9 @@ struct SamplerSpec {
   int policy_max_history = 2;
   bool discard_past_actions = false;
   double sweep_window_fraction = 0.0;
-  int action_index = -1;    // -1: the model has no action modality.
-  int pcd_full_index = -1;  // -1: no state-estimation target.
+  int binary_max_history = 0;  // kBinaryMask: cap on h; 0 = T_b - 1.
+  int action_index = -1;       // -1: the model has no action modality.
+  int pcd_full_index = -1;     // -1: no state-estimation target.
 };
 
 // Levels [B, T, M] in {0..K-1} and the loss mask for B windows of T_max =
@@ -42,7 +43,8 @@ struct SamplerSpec {
 //    target at the actions' level); with sweep_window_fraction > 0 that
 //    share of the rows not given policy blocks gets a sweep block (below);
 //  - kBinaryMask: every row gets the policy blocks with history length
-//    uniform in [1, T_b - 1] and no state-estimation target.
+//    uniform in [1, T_b - 1] (in [1, min(binary_max_history, T_b - 1)]
+//    when binary_max_history > 0) and no state-estimation target.
 // Policy blocks: history observations at 0, history actions at 0 (or K-1
 // with discard_past_actions, out of the loss), future actions at one shared
 // uniform level (in the loss), every other future cell at K-1.

@@ -62,6 +62,9 @@ ABSL_FLAG(int, decoder_time_dim, 32, "ae: decoder level-embedding dims.");
 ABSL_FLAG(int, decoder_points, 256, "ae: points per cloud in the loss.");
 // mdf.
 ABSL_FLAG(std::string, ae, "", "mdf: stage-1 autoencoder file.");
+ABSL_FLAG(std::string, init_from, "",
+          "mdf: fine-tune from this model file (its weights, autoencoders "
+          "and normalization; same --modalities and sizes; no --ae).");
 ABSL_FLAG(std::string, modalities,
           "pcd_partial,pcd_full,wrench,action,proprio,reward",
           "mdf: modalities in model order.");
@@ -85,6 +88,9 @@ ABSL_FLAG(bool, discard_past_actions, false,
           "mdf: history actions discarded in policy windows and the binary "
           "sampler, and by the server in policy mode (model file key "
           "policy_past_actions).");
+ABSL_FLAG(int, binary_max_history, 0,
+          "mdf: --level_sampler binary: longest history of its windows "
+          "(0 = any, up to t_max - 1).");
 ABSL_FLAG(double, sweep_window_fraction, 0.0,
           "mdf (iid sampler): share of the non-policy windows with one cell "
           "noised and every other cell clean (the sweeping anomaly score's "
@@ -261,6 +267,7 @@ absl::Status Run(const std::string& command) {
     mdf::train::MdfOptions o;
     o.data_path = absl::GetFlag(FLAGS_data);
     o.ae_path = absl::GetFlag(FLAGS_ae);
+    o.init_path = absl::GetFlag(FLAGS_init_from);
     o.out_path = out;
     MDF_RETURN_IF_ERROR(Require(o.data_path, "data"));
     MDF_RETURN_IF_ERROR(Require(o.out_path, "out"));
@@ -291,6 +298,10 @@ absl::Status Run(const std::string& command) {
           "--policy_window_fraction must be in [0, 1]");
     }
     o.sweep_window_fraction = absl::GetFlag(FLAGS_sweep_window_fraction);
+    o.binary_max_history = absl::GetFlag(FLAGS_binary_max_history);
+    if (o.binary_max_history < 0) {
+      return absl::InvalidArgumentError("--binary_max_history must be >= 0");
+    }
     if (o.sweep_window_fraction < 0 || o.sweep_window_fraction > 1) {
       return absl::InvalidArgumentError(
           "--sweep_window_fraction must be in [0, 1]");

@@ -635,6 +635,41 @@ WindowTable BuildWindows(const std::vector<EpisodeFeatures>& eps,
   return w;
 }
 
+// A fine-tuning run must train the init model's network: same modalities
+// in the same order and the same transformer sizes.
+absl::Status CheckInitModel(const ModelFile& init, const MdfOptions& o) {
+  std::vector<std::string> names;
+  for (const auto& mc : init.config.modalities) names.push_back(mc.name);
+  if (names != o.modalities) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--init_from ", o.init_path, " has modalities ",
+                     absl::StrJoin(names, ","), ", this run asks for ",
+                     absl::StrJoin(o.modalities, ",")));
+  }
+  const TransformerConfig& a = init.config.transformer;
+  const TransformerConfig& b = o.transformer;
+  const std::pair<const char*, std::pair<int, int>> sizes[] = {
+      {"d_model", {a.d_model, b.d_model}},
+      {"num_layers", {a.num_layers, b.num_layers}},
+      {"num_heads", {a.num_heads, b.num_heads}},
+      {"d_ff", {a.d_ff, b.d_ff}},
+      {"t_max", {a.t_max, b.t_max}},
+      {"noise_embed_dim", {a.noise_embed_dim, b.noise_embed_dim}},
+      {"noise_hidden_dim", {a.noise_hidden_dim, b.noise_hidden_dim}}};
+  for (const auto& [flag, v] : sizes) {
+    if (v.first != v.second) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--init_from ", o.init_path, " has ", flag, " ", v.first,
+                       ", this run asks for --", flag, " ", v.second));
+    }
+  }
+  if (!o.ae_path.empty()) {
+    return absl::InvalidArgumentError(
+        "--init_from brings its own autoencoders; drop --ae");
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   MDF_ASSIGN_OR_RETURN(DatasetEpisodes data, ReadDatasetShards(o.data_path));
   std::vector<Episode> train = std::move(data.train);
@@ -658,57 +693,73 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   }
   AeFile ae;
   bool have_ae = false;
-  for (const auto& name : o.modalities) {
-    ModalityConfig mc;
-    mc.name = name;
-    const bool is_cloud = absl::StartsWith(name, "pcd");
-    if (is_cloud) {
-      if (!have_ae) {
-        if (o.ae_path.empty()) {
-          return absl::InvalidArgumentError(absl::StrCat(
-              "modality '", name,
-              "' is a point cloud: pass --ae with the stage-1 file"));
+  // Fine-tuning: the modality table (with its normalization), decoder and
+  // schedule come from the model file, so its weights see the inputs they
+  // were trained on; the autoencoders come from it too (no --ae).
+  std::optional<ModelFile> init;
+  if (!o.init_path.empty()) {
+    MDF_ASSIGN_OR_RETURN(init, ReadModelFile(o.init_path));
+    MDF_RETURN_IF_ERROR(CheckInitModel(*init, o));
+    config.modalities = init->config.modalities;
+    for (auto& mc : config.modalities) mc.anomaly_nominal.reset();
+    config.pcd = init->config.pcd;
+    config.schedule = init->config.schedule;
+  }
+  // Otherwise from the data and the stage-1 file (stats filled below).
+  if (!init) {
+    for (const auto& name : o.modalities) {
+      ModalityConfig mc;
+      mc.name = name;
+      const bool is_cloud = absl::StartsWith(name, "pcd");
+      if (is_cloud) {
+        if (!have_ae) {
+          if (o.ae_path.empty()) {
+            return absl::InvalidArgumentError(absl::StrCat(
+                "modality '", name,
+                "' is a point cloud: pass --ae with the stage-1 file"));
+          }
+          MDF_ASSIGN_OR_RETURN(ae, ReadAeFile(o.ae_path));
+          have_ae = true;
+          config.pcd.decoder_hidden_dim =
+              ae.config["pcd"]["decoder_hidden_dim"];
+          config.pcd.decoder_time_dim = ae.config["pcd"]["decoder_time_dim"];
+          config.schedule.num_train_steps =
+              ae.config["schedule"]["num_train_steps"];
         }
-        MDF_ASSIGN_OR_RETURN(ae, ReadAeFile(o.ae_path));
-        have_ae = true;
-        config.pcd.decoder_hidden_dim = ae.config["pcd"]["decoder_hidden_dim"];
-        config.pcd.decoder_time_dim = ae.config["pcd"]["decoder_time_dim"];
-        config.schedule.num_train_steps =
-            ae.config["schedule"]["num_train_steps"];
-      }
-      const nlohmann::json* found = nullptr;
-      for (const auto& m : ae.config["modalities"]) {
-        if (m["name"] == name) found = &m;
-      }
-      if (found == nullptr) {
-        return absl::InvalidArgumentError(
-            absl::StrCat(o.ae_path, " has no autoencoder for '", name, "'"));
-      }
-      mc.kind = ModalityKind::kPointCloud;
-      mc.raw_dim = 3;
-      mc.feature_dim = (*found)["feature_dim"];
-      mc.num_points = (*found)["num_points"];
-      mc.cloud_center = (*found)["cloud_center"];
-      mc.cloud_scale = (*found)["cloud_scale"];
-      if (name == kCameraModality) {
-        MDF_ASSIGN_OR_RETURN(mc.preprocessing,
-                             CameraPreprocessing(config.env, mc.num_points));
-      }
-    } else {
-      mc.kind = ModalityKind::kVector;
-      if (name == "action") {
-        mc.raw_dim = static_cast<int>(train[0].actions.row_size());
-      } else if (name == "reward") {
-        mc.raw_dim = 1;
+        const nlohmann::json* found = nullptr;
+        for (const auto& m : ae.config["modalities"]) {
+          if (m["name"] == name) found = &m;
+        }
+        if (found == nullptr) {
+          return absl::InvalidArgumentError(
+              absl::StrCat(o.ae_path, " has no autoencoder for '", name, "'"));
+        }
+        mc.kind = ModalityKind::kPointCloud;
+        mc.raw_dim = 3;
+        mc.feature_dim = (*found)["feature_dim"];
+        mc.num_points = (*found)["num_points"];
+        mc.cloud_center = (*found)["cloud_center"];
+        mc.cloud_scale = (*found)["cloud_scale"];
+        if (name == kCameraModality) {
+          MDF_ASSIGN_OR_RETURN(mc.preprocessing,
+                               CameraPreprocessing(config.env, mc.num_points));
+        }
       } else {
-        MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(train[0], name));
-        mc.raw_dim = static_cast<int>(a->row_size());
+        mc.kind = ModalityKind::kVector;
+        if (name == "action") {
+          mc.raw_dim = static_cast<int>(train[0].actions.row_size());
+        } else if (name == "reward") {
+          mc.raw_dim = 1;
+        } else {
+          MDF_ASSIGN_OR_RETURN(const FloatArray* a, ObsArray(train[0], name));
+          mc.raw_dim = static_cast<int>(a->row_size());
+        }
+        mc.feature_dim = mc.raw_dim;
       }
-      mc.feature_dim = mc.raw_dim;
+      mc.mean.assign(mc.feature_dim, 0.0f);
+      mc.std.assign(mc.feature_dim, 1.0f);
+      config.modalities.push_back(mc);
     }
-    mc.mean.assign(mc.feature_dim, 0.0f);
-    mc.std.assign(mc.feature_dim, 1.0f);
-    config.modalities.push_back(mc);
   }
   MDF_RETURN_IF_ERROR(config.Validate());
   const int M = config.num_modalities(), D = config.feature_dim();
@@ -729,7 +780,10 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   const torch::Tensor alpha_bar = AlphaBarTensor(schedule).to(torch::kFloat32);
 
   MdfNet net(config), ema(config);
-  if (have_ae) {
+  if (init) {
+    MDF_RETURN_IF_ERROR(LoadModuleTensors(init->tensors, *net));
+    MDF_RETURN_IF_ERROR(LoadModuleTensors(init->tensors, *ema));
+  } else if (have_ae) {
     MDF_RETURN_IF_ERROR(LoadModuleTensors(ae.tensors, *net, {"mdf."}));
     MDF_RETURN_IF_ERROR(LoadModuleTensors(ae.tensors, *ema, {"mdf."}));
   }
@@ -750,7 +804,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   if (train_f.empty()) {
     return absl::FailedPreconditionError("mdf: no training episode >= t_max");
   }
-  {
+  if (!init) {
     std::vector<torch::Tensor> raw, av;
     for (const auto& f : train_f) {
       raw.push_back(f.raw);
@@ -821,6 +875,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   sampler.policy_max_history = o.policy_max_history;
   sampler.discard_past_actions = o.discard_past_actions;
   sampler.sweep_window_fraction = o.sweep_window_fraction;
+  sampler.binary_max_history = o.binary_max_history;
   sampler.action_index = action_index;
   if (auto m = config.ModalityIndex("pcd_full"); m.ok()) {
     sampler.pcd_full_index = *m;
@@ -906,6 +961,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       {"policy_max_history", o.policy_max_history},
       {"discard_past_actions", o.discard_past_actions},
       {"sweep_window_fraction", o.sweep_window_fraction},
+      {"binary_max_history", o.binary_max_history},
       {"weights", "ema"},
       {"train_loss", report.train_loss},
       {"valid_loss", std::isfinite(report.valid_loss)
@@ -914,7 +970,15 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       {"ae", o.ae_path},
       {"ae_provenance",
        have_ae ? ae.config.value("provenance", nlohmann::json::object())
+       : init  ? init->config.provenance.value("ae_provenance",
+                                               nlohmann::json(nullptr))
                : nlohmann::json(nullptr)}};
+  if (init) {
+    // "steps" above counts this run's; the init model's own record follows.
+    config.provenance["init_from"] = {{"path", o.init_path},
+                                      {"sha256", init->sha256},
+                                      {"provenance", init->config.provenance}};
+  }
   const TensorMap tensors = ModuleTensors(*ema);
   MDF_RETURN_IF_ERROR(WriteModelFile(o.out_path, config, tensors));
 

@@ -80,6 +80,12 @@ struct MdfOptions {
   std::string data_path;
   std::string ae_path;   // Stage-1 output; empty if no point-cloud modality.
   std::string out_path;  // model.safetensors.
+  // Fine-tuning: start from this MDF model file's weights (transformer and
+  // autoencoders) and keep its normalization; fresh optimizer, steps count
+  // from 0. Needs the same modalities and transformer sizes
+  // (INVALID_ARGUMENT otherwise) and no ae_path. The file's anomaly and
+  // monitoring calibration are not carried over (the weights change).
+  std::string init_path;
   // Model order. Names map to the dataset: "action" = /actions,
   // "reward" = /rewards, anything else = /obs/<name>; point clouds need the
   // stage-1 autoencoder.
@@ -107,6 +113,10 @@ struct MdfOptions {
   // sweeping anomaly score and of live monitoring, which the i.i.d. sampler
   // alone almost never draws. 0 = none.
   double sweep_window_fraction = 0.0;
+  // Binary sampler only: longest history of its windows (0 = any split,
+  // up to T_b - 1). A policy served with history h is best trained on
+  // h <= 2 (RESULTS.md "Why the policy failed", item 7).
+  int binary_max_history = 0;
   // Fraction of training windows shorter than t_max (uniform in
   // [2, t_max - 1]), so every T <= t_max is seen.
   double short_window_fraction = 0.2;

@@ -140,6 +140,28 @@ TEST(LevelSamplerTest, BinaryMaskHasNoStateTargetAndRespectsLengths) {
   }
 }
 
+TEST(LevelSamplerTest, BinaryMaskHistoryIsCappedWhenAsked) {
+  torch::manual_seed(7);
+  SamplerSpec s = PolicySpec(0.0, /*discard=*/true);
+  s.kind = LevelSamplerKind::kBinaryMask;
+  s.binary_max_history = 2;
+  const torch::Tensor lengths = torch::randint(2, kT + 1, {kB}, torch::kInt64);
+  const LevelDraw d = DrawLevels(s, kB, kT, kM, kK, lengths);
+  int seen[3] = {0, 0, 0};
+  for (int64_t b = 0; b < kB; ++b) {
+    const int64_t h = Split(d.levels[b]);
+    ASSERT_GE(h, 1);
+    ASSERT_LE(h, 2);
+    ASSERT_LE(h, lengths[b].item<int64_t>() - 1);
+    ++seen[h];
+    // Only the future actions are in the loss.
+    EXPECT_EQ(d.loss[b].sum().item<int64_t>(), lengths[b].item<int64_t>() - h);
+  }
+  // Both lengths are drawn (rows of length 2 can only have h = 1).
+  EXPECT_GT(seen[1], kB / 4);
+  EXPECT_GT(seen[2], kB / 4);
+}
+
 TEST(LevelSamplerTest, SweepRowsNoiseOneValidCellInTheLoss) {
   torch::manual_seed(7);
   SamplerSpec s = PolicySpec(0.0, /*discard=*/false);

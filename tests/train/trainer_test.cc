@@ -238,6 +238,93 @@ TEST_F(TrainerTest, ExtractedAutoencoderEqualsTheOneTheModelWasTrainedWith) {
   }
 }
 
+TEST_F(TrainerTest, FineTuningStartsFromTheInitModelAndKeepsItsNormalization) {
+  const AeOptions ae = Ae("init_ae.safetensors");
+  ASSERT_THAT(TrainAutoencoder(ae), IsOk());
+  const MdfOptions first = Mdf(ae.out_path, "init_first.safetensors");
+  ASSERT_THAT(TrainMdf(first), IsOk());
+  auto read = [](const std::string& path) {
+    auto bytes = ReadFileBytes(path);
+    EXPECT_THAT(bytes, IsOk());
+    auto c = ParseSafetensors(*bytes);
+    EXPECT_THAT(c, IsOk());
+    return *std::move(c);
+  };
+
+  // No step: the exported weights are the init model's, bit for bit.
+  MdfOptions zero = Mdf("", "init_zero.safetensors");
+  zero.init_path = first.out_path;
+  zero.optim.steps = 0;
+  zero.optim.checkpoint_every = 0;
+  ASSERT_THAT(TrainMdf(zero), IsOk());
+  const SafetensorsContents original = read(first.out_path);
+  const SafetensorsContents copy = read(zero.out_path);
+  ASSERT_EQ(copy.tensors.size(), original.tensors.size());
+  for (const auto& [name, t] : original.tensors) {
+    ASSERT_TRUE(copy.tensors.contains(name)) << name;
+    EXPECT_EQ(copy.tensors.at(name).data, t.data) << name;
+  }
+
+  // On another data set: weights move, normalization stays the init's.
+  const std::string other = ::testing::TempDir() + "/" +
+                            std::to_string(::getpid()) + "_init_other.h5";
+  SynthOptions so;
+  so.num_episodes = 6;
+  so.episode_length = 12;
+  so.num_points = 256;
+  so.seed = 2;
+  so.valid_fraction = 0.34;
+  ASSERT_THAT(WriteSynthDataset(other, so), IsOk());
+  MdfOptions tuned = Mdf("", "init_tuned.safetensors");
+  tuned.data_path = other;
+  tuned.init_path = first.out_path;
+  tuned.optim.steps = 3;
+  auto report = TrainMdf(tuned);
+  ASSERT_THAT(report, IsOk());
+  EXPECT_TRUE(std::isfinite(report->valid_loss));
+  auto a = Model::Load(first.out_path);
+  auto b = Model::Load(tuned.out_path);
+  ASSERT_THAT(a, IsOk());
+  ASSERT_THAT(b, IsOk());
+  for (int m = 0; m < (*a)->config().num_modalities(); ++m) {
+    EXPECT_EQ((*b)->config().modalities[m].mean,
+              (*a)->config().modalities[m].mean);
+    EXPECT_EQ((*b)->config().modalities[m].std,
+              (*a)->config().modalities[m].std);
+  }
+  EXPECT_NE(read(tuned.out_path).tensors.at("mdf.out_proj.weight").data,
+            original.tensors.at("mdf.out_proj.weight").data);
+  const nlohmann::json& prov = (*b)->config().provenance;
+  EXPECT_EQ(prov.at("steps"), 3);
+  EXPECT_EQ(prov.at("data"), other);
+  EXPECT_EQ(prov.at("init_from").at("path"), first.out_path);
+  EXPECT_EQ(prov.at("init_from").at("provenance").at("steps"), 6);
+  EXPECT_EQ(prov.at("ae_provenance").at("steps"), 3);
+}
+
+TEST_F(TrainerTest, FineTuningRejectsAnotherArchitecture) {
+  MdfOptions first = Mdf("", "init_err_first.safetensors");
+  first.modalities = {"wrench", "action", "proprio", "reward"};
+  ASSERT_THAT(TrainMdf(first), IsOk());
+  MdfOptions mo = Mdf("", "init_err.safetensors");
+  mo.modalities = first.modalities;
+  mo.init_path = first.out_path;
+  mo.transformer.d_model = 32;
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("d_model 16")));
+  mo.transformer.d_model = 16;
+  mo.modalities = {"wrench", "action", "proprio"};
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("modalities")));
+  mo.modalities = first.modalities;
+  mo.ae_path = first.out_path;
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("drop --ae")));
+  mo.ae_path.clear();
+  mo.init_path += "_missing";
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound));
+}
+
 TEST_F(TrainerTest, ExtractAutoencoderRejectsFilesWithoutOne) {
   const AeOptions ae = Ae("extract_err_ae.safetensors");
   ASSERT_THAT(TrainAutoencoder(ae), IsOk());
