@@ -93,8 +93,17 @@ LevelDraw DrawLevels(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
                                     .floor()
                                     .to(torch::kInt64) +
                                 1;  // [1, min(max_history, T_b - 1)]
-    const LevelDraw p =
+    LevelDraw p =
         PolicyBlocks(s, B, T, M, K, split, valid_t, /*with_state=*/true);
+    if (s.policy_dropout_fraction > 0) {
+      for (const int m : s.policy_dropout_indices) {
+        const torch::Tensor drop =
+            (torch::rand({B}) < s.policy_dropout_fraction).view({B, 1});
+        p.levels.select(2, m).masked_fill_(drop.expand({B, T}),
+                                           static_cast<int64_t>(K - 1));
+        p.loss.select(2, m).masked_fill_(drop.expand({B, T}), false);
+      }
+    }
     policy_rows = (torch::rand({B}) < s.policy_window_fraction).view({B, 1, 1});
     d.levels = torch::where(policy_rows, p.levels, d.levels);
     d.loss = torch::where(policy_rows, p.loss, d.loss);

@@ -10,6 +10,7 @@
 #include <torch/torch.h>
 
 #include <cstdint>
+#include <vector>
 
 #include "model/train/trainer.h"
 
@@ -30,8 +31,13 @@ struct SamplerSpec {
   bool discard_past_actions = false;
   double sweep_window_fraction = 0.0;
   int binary_max_history = 0;  // kBinaryMask: cap on h; 0 = T_b - 1.
-  int action_index = -1;       // -1: the model has no action modality.
-  int pcd_full_index = -1;     // -1: no state-estimation target.
+  // Policy rows: each of these modalities (never the action) is discarded
+  // — every cell at K-1, none in the loss — in this share of the rows,
+  // independently per modality.
+  std::vector<int> policy_dropout_indices;
+  double policy_dropout_fraction = 0.0;
+  int action_index = -1;    // -1: the model has no action modality.
+  int pcd_full_index = -1;  // -1: no state-estimation target.
 };
 
 // Levels [B, T, M] in {0..K-1} and the loss mask for B windows of T_max =
@@ -40,7 +46,11 @@ struct SamplerSpec {
 //  - kIidUniform: every cell i.i.d. uniform; with policy_window_fraction > 0
 //    that share of rows instead gets the policy blocks (history length
 //    uniform in [1, min(policy_max_history, T_b - 1)], history pcd_full a
-//    target at the actions' level); with sweep_window_fraction > 0 that
+//    target at the actions' level; with policy_dropout_fraction > 0 the
+//    policy_dropout_indices modalities discarded in that share of them:
+//    noise-as-masking on the policy's own blocks, so a policy without the
+//    wrench or without state estimation is a context it was trained on);
+//    with sweep_window_fraction > 0 that
 //    share of the rows not given policy blocks gets a sweep block (below);
 //  - kBinaryMask: every row gets the policy blocks with history length
 //    uniform in [1, T_b - 1] (in [1, min(binary_max_history, T_b - 1)]

@@ -91,6 +91,13 @@ ABSL_FLAG(bool, discard_past_actions, false,
 ABSL_FLAG(int, binary_max_history, 0,
           "mdf: --level_sampler binary: longest history of its windows "
           "(0 = any, up to t_max - 1).");
+ABSL_FLAG(std::string, policy_dropout_modalities, "",
+          "mdf: comma-separated modalities (e.g. wrench,pcd_full) discarded "
+          "in --policy_dropout_fraction of the policy windows, each "
+          "independently.");
+ABSL_FLAG(double, policy_dropout_fraction, 0.0,
+          "mdf: share of policy windows without each "
+          "--policy_dropout_modalities modality, in [0, 1].");
 ABSL_FLAG(double, sweep_window_fraction, 0.0,
           "mdf (iid sampler): share of the non-policy windows with one cell "
           "noised and every other cell clean (the sweeping anomaly score's "
@@ -299,6 +306,13 @@ absl::Status Run(const std::string& command) {
     }
     o.sweep_window_fraction = absl::GetFlag(FLAGS_sweep_window_fraction);
     o.binary_max_history = absl::GetFlag(FLAGS_binary_max_history);
+    o.policy_dropout_modalities = absl::StrSplit(
+        absl::GetFlag(FLAGS_policy_dropout_modalities), ',', absl::SkipEmpty());
+    o.policy_dropout_fraction = absl::GetFlag(FLAGS_policy_dropout_fraction);
+    if (o.policy_dropout_fraction < 0 || o.policy_dropout_fraction > 1) {
+      return absl::InvalidArgumentError(
+          "--policy_dropout_fraction must be in [0, 1]");
+    }
     if (o.binary_max_history < 0) {
       return absl::InvalidArgumentError("--binary_max_history must be >= 0");
     }

@@ -876,6 +876,17 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   sampler.discard_past_actions = o.discard_past_actions;
   sampler.sweep_window_fraction = o.sweep_window_fraction;
   sampler.binary_max_history = o.binary_max_history;
+  sampler.policy_dropout_fraction = o.policy_dropout_fraction;
+  for (const std::string& name : o.policy_dropout_modalities) {
+    absl::StatusOr<int> m = config.ModalityIndex(name);
+    if (!m.ok() || *m == action_index) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--policy_dropout_modalities: '", name,
+                       m.ok() ? "' is the action, which a policy must sample"
+                              : "' is not a modality of this model"));
+    }
+    sampler.policy_dropout_indices.push_back(*m);
+  }
   sampler.action_index = action_index;
   if (auto m = config.ModalityIndex("pcd_full"); m.ok()) {
     sampler.pcd_full_index = *m;
@@ -962,6 +973,8 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       {"discard_past_actions", o.discard_past_actions},
       {"sweep_window_fraction", o.sweep_window_fraction},
       {"binary_max_history", o.binary_max_history},
+      {"policy_dropout_modalities", o.policy_dropout_modalities},
+      {"policy_dropout_fraction", o.policy_dropout_fraction},
       {"weights", "ema"},
       {"train_loss", report.train_loss},
       {"valid_loss", std::isfinite(report.valid_loss)

@@ -117,6 +117,12 @@ struct MdfOptions {
   // up to T_b - 1). A policy served with history h is best trained on
   // h <= 2 (RESULTS.md "Why the policy failed", item 7).
   int binary_max_history = 0;
+  // i.i.d. sampler's policy rows: each of these modalities (not "action") is
+  // discarded in this share of them, independently — the contexts of a
+  // robot without the wrench (absent_modalities) or a session without state
+  // estimation ("pcd_full"), which clean policy blocks never show.
+  std::vector<std::string> policy_dropout_modalities;
+  double policy_dropout_fraction = 0.0;
   // Fraction of training windows shorter than t_max (uniform in
   // [2, t_max - 1]), so every T <= t_max is seen.
   double short_window_fraction = 0.2;

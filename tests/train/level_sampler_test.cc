@@ -162,6 +162,43 @@ TEST(LevelSamplerTest, BinaryMaskHistoryIsCappedWhenAsked) {
   EXPECT_GT(seen[2], kB / 4);
 }
 
+TEST(LevelSamplerTest, PolicyDropoutDiscardsEachModalityInItsShareOfRows) {
+  torch::manual_seed(8);
+  constexpr int kWrench = 2;
+  SamplerSpec s = PolicySpec(1.0, /*discard=*/true);
+  s.policy_dropout_indices = {kWrench, kPcdFull};
+  s.policy_dropout_fraction = 0.3;
+  const torch::Tensor lengths = torch::full({kB}, kT, torch::kInt64);
+  const LevelDraw d = DrawLevels(s, kB, kT, kM, kK, lengths);
+  int no_wrench = 0, no_state = 0, neither = 0;
+  for (int64_t b = 0; b < kB; ++b) {
+    const int64_t h = Split(d.levels[b]);
+    const bool wrench_dropped =
+        d.levels[b][0][kWrench].item<int64_t>() == kK - 1;
+    const bool state_dropped = !d.loss[b][0][kPcdFull].item<bool>();
+    for (int64_t t = 0; t < h; ++t) {
+      // A dropped modality is discarded in the history too; a kept wrench
+      // is clean there and a kept pcd_full is the state target.
+      EXPECT_EQ(d.levels[b][t][kWrench].item<int64_t>(),
+                wrench_dropped ? kK - 1 : 0);
+      EXPECT_EQ(d.loss[b][t][kPcdFull].item<bool>(), !state_dropped);
+      if (state_dropped) {
+        EXPECT_EQ(d.levels[b][t][kPcdFull].item<int64_t>(), kK - 1);
+      }
+    }
+    EXPECT_FALSE(d.loss[b].select(1, kWrench).any().item<bool>());
+    // The actions are always the target.
+    EXPECT_EQ(d.loss[b].select(1, kAction).sum().item<int64_t>(), kT - h);
+    no_wrench += wrench_dropped;
+    no_state += state_dropped;
+    neither += !wrench_dropped && !state_dropped;
+  }
+  EXPECT_NEAR(no_wrench / double(kB), 0.3, 0.07);
+  EXPECT_NEAR(no_state / double(kB), 0.3, 0.07);
+  // Independent per modality: both kept in about 0.7 * 0.7 of the rows.
+  EXPECT_NEAR(neither / double(kB), 0.49, 0.08);
+}
+
 TEST(LevelSamplerTest, SweepRowsNoiseOneValidCellInTheLoss) {
   torch::manual_seed(7);
   SamplerSpec s = PolicySpec(0.0, /*discard=*/false);

@@ -158,6 +158,8 @@ TEST_F(TrainerTest, PolicyWindowsWithDiscardedPastActionsAreRecorded) {
   mo.modalities = {"wrench", "action", "proprio", "reward"};
   mo.policy_window_fraction = 0.5;
   mo.discard_past_actions = true;
+  mo.policy_dropout_modalities = {"wrench"};
+  mo.policy_dropout_fraction = 0.25;
   auto report = TrainMdf(mo);
   ASSERT_THAT(report, IsOk());
   EXPECT_TRUE(std::isfinite(report->valid_loss));
@@ -168,6 +170,9 @@ TEST_F(TrainerTest, PolicyWindowsWithDiscardedPastActionsAreRecorded) {
   EXPECT_FALSE(c.policy_conditions_on_past_actions);
   EXPECT_EQ(c.provenance.at("policy_window_fraction"), 0.5);
   EXPECT_EQ(c.provenance.at("discard_past_actions"), true);
+  EXPECT_EQ(c.provenance.at("policy_dropout_fraction"), 0.25);
+  EXPECT_EQ(c.provenance.at("policy_dropout_modalities"),
+            nlohmann::json::array({"wrench"}));
 }
 
 TEST_F(TrainerTest, ErrorsNameTheProblem) {
@@ -177,6 +182,16 @@ TEST_F(TrainerTest, ErrorsNameTheProblem) {
   mo.modalities = {"wrench", "no_such_sensor"};
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound,
                                      HasSubstr("obs/no_such_sensor")));
+  mo.modalities = {"wrench", "action", "proprio", "reward"};
+  mo.policy_window_fraction = 0.5;
+  mo.policy_dropout_fraction = 0.2;
+  mo.policy_dropout_modalities = {"action"};
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("'action' is the action")));
+  mo.policy_dropout_modalities = {"pcd_full"};
+  EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
+                                     HasSubstr("not a modality")));
+  mo.policy_dropout_modalities.clear();
   mo.data_path =
       ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_missing.h5";
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound));
