@@ -6,8 +6,8 @@
 # Usage: scripts/eval_table1.sh [--episodes N] [--seed S] [--rows a,b,...]
 #                               [--out DIR]
 # Rows: expert mdf_policy mdf_wa mdf_noisy mdf_no_wrench_test
-#       mdf_no_wrench_trained mdf_no_state binary binary_noisy policy_h1
-#       policy_h2 policy_h2_ddim
+#       mdf_no_wrench_trained mdf_no_state binary binary_noisy binary_h2
+#       binary_h2_noisy policy_h1 policy_h2 policy_h2_ddim
 # A model is served as NAME (newest version) or NAME:VERSION (pinned), and
 # sampled with its own defaults (steps, eta: `mdfctl info`) unless a row
 # says otherwise.
@@ -23,7 +23,7 @@ noise="${MDF_EVAL_NOISE_M:-0.01}"
 episodes=50
 seed=1000
 out="$root/results/table1"
-rows="expert,mdf_policy,mdf_wa,mdf_noisy,mdf_no_wrench_test,mdf_no_wrench_trained,mdf_no_state,binary,binary_noisy,policy_h1,policy_h2,policy_h2_ddim"
+rows="expert,mdf_policy,mdf_wa,mdf_noisy,mdf_no_wrench_test,mdf_no_wrench_trained,mdf_no_state,binary,binary_noisy,binary_h2,binary_h2_noisy,policy_h1,policy_h2,policy_h2_ddim"
 while (($#)); do
   case "$1" in
     --episodes) episodes="$2"; shift 2 ;;
@@ -62,9 +62,13 @@ for row in "${selected[@]}"; do
     mdf_no_wrench_test) run "$row" peg_insert --absent=wrench ;;
     mdf_no_wrench_trained) run "$row" peg_insert_no_wrench ;;
     mdf_no_state) run "$row" peg_insert --estimate_state=false ;;
-    binary) run "$row" peg_insert_binary --estimate_state=false ;;
+    binary) run "$row" peg_insert_binary:1 --estimate_state=false ;;
     binary_noisy)
-      run "$row" peg_insert_binary --estimate_state=false \
+      run "$row" peg_insert_binary:1 --estimate_state=false \
+        --pcd_translate_m="$noise" ;;
+    binary_h2) run "$row" peg_insert_binary:2 --estimate_state=false ;;
+    binary_h2_noisy)
+      run "$row" peg_insert_binary:2 --estimate_state=false \
         --pcd_translate_m="$noise" ;;
     policy_h1) run "$row" peg_insert_policy:2 --history=1 ;;
     policy_h2) run "$row" peg_insert_policy:3 --history=2 --sampling_seed=1 ;;

@@ -18,6 +18,9 @@ TABLE1_ROWS = [
     ("mdf_no_state", "MDF-Policy without state estimation"),
     ("binary", "Binary-mask baseline (plain diffusion policy)"),
     ("binary_noisy", "Binary-mask baseline, noisy point cloud"),
+    ("binary_h2", "Binary-mask baseline, h <= 2, past actions discarded, "
+                  "no `pcd_full` (`peg_insert_binary/2`)"),
+    ("binary_h2_noisy", "the same baseline, noisy point cloud"),
     ("policy_h1", "Policy windows only, h = 1, past actions discarded "
                   "(`peg_insert_policy/2`, not an MDF)"),
     ("policy_h2", "Policy windows only, h <= 2, past actions discarded, "
