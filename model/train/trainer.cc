@@ -704,9 +704,8 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
     for (auto& mc : config.modalities) mc.anomaly_nominal.reset();
     config.pcd = init->config.pcd;
     config.schedule = init->config.schedule;
-  }
-  // Otherwise from the data and the stage-1 file (stats filled below).
-  if (!init) {
+  } else {
+    // From the data and the stage-1 file (stats filled below).
     for (const auto& name : o.modalities) {
       ModalityConfig mc;
       mc.name = name;
@@ -762,6 +761,18 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
     }
   }
   MDF_RETURN_IF_ERROR(config.Validate());
+  // Checked before the (minutes-long) featurization of the data.
+  std::vector<int> dropout_indices;
+  for (const std::string& name : o.policy_dropout_modalities) {
+    absl::StatusOr<int> m = config.ModalityIndex(name);
+    if (!m.ok() || name == "action") {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--policy_dropout_modalities: '", name,
+                       m.ok() ? "' is the action, which a policy must sample"
+                              : "' is not a modality of this model"));
+    }
+    dropout_indices.push_back(*m);
+  }
   const int M = config.num_modalities(), D = config.feature_dim();
   if (config.transformer.d_model < D) {
     // A token carries all D feature dims; a narrower residual stream cannot
@@ -877,16 +888,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   sampler.sweep_window_fraction = o.sweep_window_fraction;
   sampler.binary_max_history = o.binary_max_history;
   sampler.policy_dropout_fraction = o.policy_dropout_fraction;
-  for (const std::string& name : o.policy_dropout_modalities) {
-    absl::StatusOr<int> m = config.ModalityIndex(name);
-    if (!m.ok() || *m == action_index) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("--policy_dropout_modalities: '", name,
-                       m.ok() ? "' is the action, which a policy must sample"
-                              : "' is not a modality of this model"));
-    }
-    sampler.policy_dropout_indices.push_back(*m);
-  }
+  sampler.policy_dropout_indices = dropout_indices;
   sampler.action_index = action_index;
   if (auto m = config.ModalityIndex("pcd_full"); m.ok()) {
     sampler.pcd_full_index = *m;

@@ -24,19 +24,24 @@ using ::mdf::testing::IsOk;
 using ::mdf::testing::StatusIs;
 using ::testing::HasSubstr;
 
+// The suite's dataset size: 6 episodes x 12 frames, 256-point clouds.
+SynthOptions SmallSynth(uint64_t seed) {
+  SynthOptions so;
+  so.num_episodes = 6;
+  so.episode_length = 12;
+  so.num_points = 256;
+  so.seed = seed;
+  so.valid_fraction = 0.34;
+  return so;
+}
+
 class TrainerTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     SetTorchThreads(1);
     data_ = ::testing::TempDir() + "/" + std::to_string(::getpid()) +
             "_trainer_test.h5";
-    SynthOptions so;
-    so.num_episodes = 6;
-    so.episode_length = 12;
-    so.num_points = 256;
-    so.seed = 1;
-    so.valid_fraction = 0.34;
-    ASSERT_THAT(WriteSynthDataset(data_, so), IsOk());
+    ASSERT_THAT(WriteSynthDataset(data_, SmallSynth(/*seed=*/1)), IsOk());
   }
 
   static AeOptions Ae(const std::string& out) {
@@ -283,13 +288,7 @@ TEST_F(TrainerTest, FineTuningStartsFromTheInitModelAndKeepsItsNormalization) {
   // On another data set: weights move, normalization stays the init's.
   const std::string other = ::testing::TempDir() + "/" +
                             std::to_string(::getpid()) + "_init_other.h5";
-  SynthOptions so;
-  so.num_episodes = 6;
-  so.episode_length = 12;
-  so.num_points = 256;
-  so.seed = 2;
-  so.valid_fraction = 0.34;
-  ASSERT_THAT(WriteSynthDataset(other, so), IsOk());
+  ASSERT_THAT(WriteSynthDataset(other, SmallSynth(/*seed=*/2)), IsOk());
   MdfOptions tuned = Mdf("", "init_tuned.safetensors");
   tuned.data_path = other;
   tuned.init_path = first.out_path;
@@ -365,11 +364,7 @@ std::string DatasetWithPreprocessing(
     const std::string& name, const pointcloud::PreprocessParams& params) {
   const std::string path =
       ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_" + name;
-  SynthOptions so;
-  so.num_episodes = 6;
-  so.episode_length = 12;
-  so.num_points = 256;
-  so.seed = 1;
+  const SynthOptions so = SmallSynth(/*seed=*/1);
   nlohmann::json env = SynthEnvJson(so);
   env["preprocessing"] = params;
   auto writer =
