@@ -47,9 +47,26 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
     return Invalid("eta",
                    absl::StrCat("must be finite and >= 0, got ", spec.eta));
   }
+  if (!spec.condition_levels.empty() &&
+      spec.condition_levels.size() != size_t(T) * M) {
+    return Invalid(
+        "condition_levels",
+        absl::StrCat("must be empty or hold T*M = ", T * M, " entries, got ",
+                     spec.condition_levels.size()));
+  }
+  bool any_noised_condition = false;
+  for (size_t i = 0; i < spec.condition_levels.size(); ++i) {
+    const int32_t k = spec.condition_levels[i];
+    if (k < 0 || k >= K) {
+      return Invalid(absl::StrCat("condition_levels[", i, "]"),
+                     absl::StrCat("must be in [0, ", K - 1, "], got ", k));
+    }
+    any_noised_condition |= k > 0 && spec.roles[i] == CellRole::kCondition;
+  }
   const std::pair<const char*, const std::vector<float>*> hooks[] = {
       {"initial_noise", &spec.initial_noise},
-      {"discard_noise", &spec.discard_noise}};
+      {"discard_noise", &spec.discard_noise},
+      {"condition_noise", &spec.condition_noise}};
   for (const auto& [field, v] : hooks) {
     if (!v->empty() && v->size() != td) {
       return Invalid(field, absl::StrCat("must be empty or hold T*D = ", td,
@@ -72,11 +89,19 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
   job->target_dim_.assign(td, 0);
   job->x_.resize(td);
   job->rng_ = NormalRng(spec.seed);
-  std::vector<float> init(td), discard(td);
+  std::vector<float> init(td), discard(td), cond_noise;
   job->rng_.Fill(init);
   job->rng_.Fill(discard);
+  if (any_noised_condition) {
+    cond_noise.resize(td);
+    job->rng_.Fill(cond_noise);
+    if (!spec.condition_noise.empty()) cond_noise = spec.condition_noise;
+  }
   if (!spec.initial_noise.empty()) init = spec.initial_noise;
   if (!spec.discard_noise.empty()) discard = spec.discard_noise;
+  job->condition_levels_ = spec.condition_levels.empty()
+                               ? std::vector<int32_t>(size_t(T) * M, 0)
+                               : std::move(spec.condition_levels);
   for (int t = 0; t < T; ++t) {
     for (int m = 0; m < M; ++m) {
       const CellRole role = spec.roles[t * M + m];
@@ -91,6 +116,13 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
                                           ") is not finite"));
             }
             job->x_[i] = spec.values[i];
+            if (const int32_t k = job->condition_levels_[t * M + m]; k > 0) {
+              const double ab = model.schedule().alpha_bar(k);
+              job->noised_clean_.emplace_back(i, spec.values[i]);
+              job->x_[i] =
+                  static_cast<float>(std::sqrt(ab) * spec.values[i] +
+                                     std::sqrt(1 - ab) * cond_noise[i]);
+            }
             break;
           case CellRole::kTarget:
             job->x_[i] = init[i];
@@ -121,7 +153,7 @@ void DdimSampleJob::SetLevels() {
   for (size_t i = 0; i < roles_.size(); ++i) {
     switch (roles_[i]) {
       case CellRole::kCondition:
-        levels_[i] = 0;
+        levels_[i] = condition_levels_[i];
         break;
       case CellRole::kTarget:
         levels_[i] = tau;
@@ -155,6 +187,9 @@ void DdimSampleJob::Advance(std::span<const float* const> eps) {
     x_[i] = static_cast<float>(v);
   }
   ++step_;
+  if (done()) {
+    for (const auto& [i, clean] : noised_clean_) x_[i] = clean;
+  }
   SetLevels();
 }
 

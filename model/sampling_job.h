@@ -1,7 +1,13 @@
 // DDIM sampling over a block spec (DESIGN.md §1 "Inference = choosing K"):
 // every cell (t, m) of a [T, M] window is a condition, target or discard.
 //   condition: the given clean normalized value at level 0; never updated, so
-//              it is bit-identical in the result;
+//              it is bit-identical in the result. With a condition level
+//              k > 0 (SampleSpec::condition_levels) the model is shown
+//              √ᾱ_k x + √(1-ᾱ_k) ε at level k instead, one fixed ε for the
+//              whole sampling: a sensor the caller trusts less, between a
+//              clean condition (0) and a discard (K-1) — the training's
+//              noise-as-masking used at inference (Diffusion Forcing's
+//              noised context). The result still holds the clean value;
 //   discard:   level K-1 holding one fixed N(0, I) draw; never updated;
 //   target:    starts N(0, I) and follows DDIM (model/ARCHITECTURE.md):
 //              at step i (i = S-1 … 0) its level is τ_i and
@@ -13,9 +19,11 @@
 // Noise (NormalRng, model/normal_rng.h, seeded with spec.seed), drawn in this
 // order: a [T, D] block for target initialisation (only target dims used),
 // a [T, D] block for discard cells (only discard dims used), then — only if
-// eta > 0 — one [T, D] block z per step. Parity hook: `initial_noise` and
-// `discard_noise`, when non-empty, replace the first two blocks (the RNG
-// draws them anyway so the η noise stream does not depend on the hook).
+// some condition level is > 0 — a [T, D] block ε for the noised condition
+// cells, then — only if eta > 0 — one [T, D] block z per step. Parity hooks:
+// `initial_noise`, `discard_noise` and `condition_noise`, when non-empty,
+// replace their blocks (the RNG draws them anyway so the η noise stream
+// does not depend on the hooks).
 //
 // Thread-safety: EngineJob rules (one driving thread at a time).
 #ifndef MDF_MODEL_SAMPLING_JOB_H_
@@ -24,6 +32,7 @@
 #include <cstdint>
 #include <memory>
 #include <span>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -47,13 +56,19 @@ struct SampleSpec {
   // Optional, [T, D] each (see header comment). Empty = drawn from the RNG.
   std::vector<float> initial_noise;
   std::vector<float> discard_noise;
+  // Optional [T, M] row-major levels in [0, K-1] of the condition cells
+  // (ignored at target and discard cells); empty = every condition clean.
+  std::vector<int32_t> condition_levels;
+  // Optional [T, D] parity hook for the noised condition cells' ε.
+  std::vector<float> condition_noise;
 };
 
 class DdimSampleJob : public EngineJob {
  public:
   // Validates spec against model.config(): INVALID_ARGUMENT naming the field
   // ("num_timesteps", "values", "roles", "steps", "eta", "initial_noise",
-  // "discard_noise"), including non-finite condition values. The job copies
+  // "discard_noise", "condition_levels", "condition_noise"), including
+  // non-finite condition values. The job copies
   // what it needs from `model`; drive it only with a model of the same
   // config (the server keeps the shared_ptr alongside the job).
   static absl::StatusOr<std::unique_ptr<DdimSampleJob>> Create(
@@ -65,8 +80,10 @@ class DdimSampleJob : public EngineJob {
   int remaining_steps() const override { return num_steps() - step_; }
 
   int num_steps() const { return static_cast<int>(timesteps_.size()); }
-  // [T, D] normalized features. Final once done(); before that, the current
-  // iterate (targets at level τ of the next step).
+  // [T, D] normalized features. Final once done() (condition cells hold
+  // their given clean values, noised ones too); before that, the current
+  // iterate (targets at level τ of the next step, noised condition cells
+  // at their level).
   std::span<const float> result() const { return x_; }
   int num_timesteps() const { return T_; }
 
@@ -78,6 +95,10 @@ class DdimSampleJob : public EngineJob {
   float eta_ = 0.0f;
   std::vector<int> offsets_, dims_;  // Per modality.
   std::vector<CellRole> roles_;
+  std::vector<int32_t> condition_levels_;  // [T, M]; 0 where not noised.
+  // (index into x_, clean value) of every noised condition dim, restored
+  // when the last step is done.
+  std::vector<std::pair<size_t, float>> noised_clean_;
   std::vector<uint8_t> target_dim_;  // [T, D]: 1 where the dim is a target.
   std::vector<int> timesteps_;       // Visiting order τ_{S-1} … τ_0.
   std::vector<double> alpha_bar_;    // ᾱ at timesteps_[i].

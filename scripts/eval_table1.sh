@@ -5,7 +5,7 @@
 #
 # Usage: scripts/eval_table1.sh [--episodes N] [--seed S] [--rows a,b,...]
 #                               [--out DIR]
-# Rows: expert mdf_policy mdf_wa mdf_noisy mdf_no_wrench_test
+# Rows: expert mdf_policy mdf_wa mdf_noisy mdf_noisy_cond mdf_no_wrench_test
 #       mdf_no_wrench_trained mdf_no_state binary binary_noisy binary_h2
 #       binary_h2_noisy policy_h1 policy_h2 policy_h2_ddim
 # A model is served as NAME (newest version) or NAME:VERSION (pinned), and
@@ -13,13 +13,16 @@
 # says otherwise.
 # Env:  MDF_BUILD_DIR (default build), MDF_EVAL_REPOSITORY (default models),
 #       MDF_EVAL_PORT (default 50071),
-#       MDF_EVAL_NOISE_M (translation of the noisy rows, default 0.01 m)
+#       MDF_EVAL_NOISE_M (translation of the noisy rows, default 0.01 m),
+#       MDF_EVAL_COND_LEVEL (mdf_noisy_cond: the level at which the session
+#       shows the partial cloud, SessionOptions.condition_levels; default 200)
 # Writes DIR/<row>.json (mdf_sim_client reports) and DIR/table1.md.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="${MDF_BUILD_DIR:-$root/build}"
 port="${MDF_EVAL_PORT:-50071}"
 noise="${MDF_EVAL_NOISE_M:-0.01}"
+cond_level="${MDF_EVAL_COND_LEVEL:-200}"
 episodes=50
 seed=1000
 out="$root/results/table1"
@@ -59,6 +62,9 @@ for row in "${selected[@]}"; do
     mdf_policy) run "$row" peg_insert ;;
     mdf_wa) run "$row" peg_insert --mode=world_action ;;
     mdf_noisy) run "$row" peg_insert --pcd_translate_m="$noise" ;;
+    mdf_noisy_cond)
+      run "$row" peg_insert --pcd_translate_m="$noise" \
+        --condition_levels=pcd_partial="$cond_level" ;;
     mdf_no_wrench_test) run "$row" peg_insert --absent=wrench ;;
     mdf_no_wrench_trained) run "$row" peg_insert_no_wrench ;;
     mdf_no_state) run "$row" peg_insert --estimate_state=false ;;

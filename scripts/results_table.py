@@ -13,6 +13,8 @@ TABLE1_ROWS = [
     ("mdf_policy", "MDF-Policy"),
     ("mdf_wa", "MDF-WA (world-action)"),
     ("mdf_noisy", "MDF-Policy, noisy point cloud"),
+    ("mdf_noisy_cond", "MDF-Policy, noisy point cloud shown at a noise "
+                       "level (`condition_levels`)"),
     ("mdf_no_wrench_test", "MDF-Policy, wrench discarded at test time"),
     ("mdf_no_wrench_trained", "MDF-Policy, model trained without wrench"),
     ("mdf_no_state", "MDF-Policy without state estimation"),

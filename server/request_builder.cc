@@ -417,6 +417,40 @@ absl::StatusOr<mdf::v1::CellValue> MakeCellValue(const Model& model, int t,
 
 }  // namespace
 
+absl::StatusOr<std::vector<int32_t>> ResolveConditionLevels(
+    const Model& model,
+    const google::protobuf::RepeatedPtrField<mdf::v1::ConditionLevel>& levels,
+    const std::string& field) {
+  const ModelConfig& config = model.config();
+  const int K = model.schedule().num_train_steps();
+  std::vector<int32_t> out(config.num_modalities(), 0);
+  std::vector<int> given(config.num_modalities(), -1);
+  for (int i = 0; i < levels.size(); ++i) {
+    const mdf::v1::ConditionLevel& l = levels[i];
+    const std::string entry = absl::StrCat(field, "[", i, "]");
+    absl::StatusOr<int> m = config.ModalityIndex(l.modality());
+    if (!m.ok()) {
+      return Invalid(
+          absl::StrCat(entry, ".modality"),
+          absl::StrCat("unknown modality '", l.modality(),
+                       "' (modalities: ", ModalityList(config), ")"));
+    }
+    if (given[*m] >= 0) {
+      return Invalid(absl::StrCat(entry, ".modality"),
+                     absl::StrCat("'", l.modality(), "' already given in ",
+                                  field, "[", given[*m], "]"));
+    }
+    given[*m] = i;
+    if (l.level() < 0 || l.level() >= K) {
+      return Invalid(
+          absl::StrCat(entry, ".level"),
+          absl::StrCat("must be in [0, ", K - 1, "], got ", l.level()));
+    }
+    out[*m] = l.level();
+  }
+  return out;
+}
+
 absl::StatusOr<SampleSpec> BuildPolicySpec(const Model& model,
                                            std::span<const EncodedFrame> frames,
                                            const PolicyWindow& window,
@@ -447,6 +481,24 @@ absl::StatusOr<SampleSpec> BuildPolicySpec(const Model& model,
   if (pcd_full >= 0) {
     for (int t = 0; t < h; ++t) w.SetRole(t, pcd_full, CellRole::kTarget);
   }
+  const bool any_level = std::any_of(window.condition_levels.begin(),
+                                     window.condition_levels.end(),
+                                     [](int32_t k) { return k > 0; });
+  if (any_level) {
+    if (static_cast<int>(window.condition_levels.size()) != w.M) {
+      return absl::InternalError(
+          "PolicyWindow.condition_levels: not one per "
+          "modality");
+    }
+    w.spec.condition_levels.assign(static_cast<size_t>(w.T) * w.M, 0);
+    for (int t = 0; t < h; ++t) {
+      for (int m = 0; m < w.M; ++m) {
+        if (w.role(t, m) == CellRole::kCondition) {
+          w.spec.condition_levels[t * w.M + m] = window.condition_levels[m];
+        }
+      }
+    }
+  }
   w.Apply(sampling);
   return std::move(w.spec);
 }
@@ -474,6 +526,9 @@ absl::StatusOr<SampleSpec> BuildSampleActions(
                     ? mdf::v1::SAMPLE_MODE_WORLD_ACTION
                     : mdf::v1::SAMPLE_MODE_POLICY;
   window.state_estimate = request.return_state_estimate();
+  MDF_ASSIGN_OR_RETURN(window.condition_levels,
+                       ResolveConditionLevels(model, request.condition_levels(),
+                                              "condition_levels"));
   return BuildPolicySpec(model, frames, window, sampling);
 }
 
@@ -586,6 +641,15 @@ absl::StatusOr<SampleSpec> BuildSample(const ServedModel& served,
                        given[*m], "]"));
     }
     given[*m] = b;
+    const int K = model.schedule().num_train_steps();
+    if (block.condition_level() < 0 || block.condition_level() >= K) {
+      return Invalid(absl::StrCat(field, ".condition_level"),
+                     absl::StrCat("must be in [0, ", K - 1, "], got ",
+                                  block.condition_level()));
+    }
+    if (block.condition_level() > 0 && w.spec.condition_levels.empty()) {
+      w.spec.condition_levels.assign(static_cast<size_t>(t_count) * w.M, 0);
+    }
     if (block.roles_size() != t_count) {
       return Invalid(absl::StrCat(field, ".roles"),
                      absl::StrCat("expected one role per frame (", t_count,
@@ -602,6 +666,9 @@ absl::StatusOr<SampleSpec> BuildSample(const ServedModel& served,
                              block.modality(), ", which is not set"));
           }
           w.Condition(t, *m, frames[t].features[*m]);
+          if (block.condition_level() > 0) {
+            w.spec.condition_levels[t * w.M + *m] = block.condition_level();
+          }
           break;
         case mdf::v1::CELL_ROLE_TARGET:
           w.SetRole(t, *m, CellRole::kTarget);

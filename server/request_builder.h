@@ -88,6 +88,15 @@ absl::StatusOr<ResolvedSampling> ResolveSampling(
     const Model& model, const mdf::v1::SamplingOptions& options,
     const std::string& field);
 
+// Per-modality condition levels (model order) from a request's
+// ConditionLevel list: unlisted modalities 0. INVALID_ARGUMENT naming
+// "<field>[i].modality" (unknown, listed twice) or "<field>[i].level"
+// (outside [0, K-1]).
+absl::StatusOr<std::vector<int32_t>> ResolveConditionLevels(
+    const Model& model,
+    const google::protobuf::RepeatedPtrField<mdf::v1::ConditionLevel>& levels,
+    const std::string& field);
+
 // Policy / world-action window from encoded history frames (SampleActions
 // and StreamControl). `absent` marks modalities the robot never has.
 struct PolicyWindow {
@@ -95,6 +104,9 @@ struct PolicyWindow {
   int horizon = 0;
   mdf::v1::SampleMode mode = mdf::v1::SAMPLE_MODE_POLICY;
   bool state_estimate = false;
+  // Per modality (model order), the level of its history condition cells;
+  // empty or all 0 = all clean (ResolveConditionLevels).
+  std::vector<int32_t> condition_levels;
 };
 absl::StatusOr<SampleSpec> BuildPolicySpec(const Model& model,
                                            std::span<const EncodedFrame> frames,

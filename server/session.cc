@@ -60,6 +60,20 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
     rules.forbidden[*m] = true;
   }
 
+  MDF_ASSIGN_OR_RETURN(
+      std::vector<int32_t> condition_levels,
+      ResolveConditionLevels(*served->model, options.condition_levels(),
+                             "open.condition_levels"));
+  for (int i = 0; i < options.condition_levels_size(); ++i) {
+    const int m = *config.ModalityIndex(options.condition_levels(i).modality());
+    if (rules.forbidden[m]) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "open.condition_levels[", i, "].modality: '",
+          options.condition_levels(i).modality(),
+          "' is in open.absent_modalities (an absent sensor has no cells to "
+          "condition on)"));
+    }
+  }
   if (options.estimate_state() && !config.ModalityIndex("pcd_full").ok()) {
     return absl::InvalidArgumentError(
         "open.estimate_state: the served model has no 'pcd_full' modality");
@@ -97,6 +111,7 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
                               ? mdf::v1::SAMPLE_MODE_WORLD_ACTION
                               : mdf::v1::SAMPLE_MODE_POLICY;
   session->window_.state_estimate = options.estimate_state();
+  session->window_.condition_levels = std::move(condition_levels);
   session->sampling_ = sampling;
   session->rules_ = std::move(rules);
   session->idle_timeout_ = options.idle_timeout_seconds() > 0

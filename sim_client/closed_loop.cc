@@ -735,6 +735,10 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
   const auto& so = options.session;
   std::vector<std::string> absent(so.absent_modalities().begin(),
                                   so.absent_modalities().end());
+  nlohmann::json condition_levels = nlohmann::json::object();
+  for (const mdf::v1::ConditionLevel& l : so.condition_levels()) {
+    condition_levels[l.modality()] = l.level();
+  }
   // null: the served model's default (ModelInfo.default_eta).
   const nlohmann::json eta = so.sampling().has_eta()
                                  ? nlohmann::json(so.sampling().eta())
@@ -747,6 +751,7 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
             {"eta", eta},
             {"estimate_state", so.estimate_state()},
             {"absent_modalities", absent},
+            {"condition_levels", condition_levels},
             {"execute_actions", options.execute_actions},
             {"raw_clouds", options.raw_clouds},
             {"sampling_seed", so.sampling().has_seed()

@@ -45,6 +45,11 @@ ABSL_FLAG(bool, estimate_state, true,
           "state estimation); false discards those cells");
 ABSL_FLAG(std::string, absent, "",
           "comma-separated modalities the robot lacks (e.g. wrench)");
+ABSL_FLAG(std::string, condition_levels, "",
+          "comma-separated modality=level pairs: show those history cells to "
+          "the model noised to that level (0..K-1) instead of clean, e.g. "
+          "pcd_partial=200 for a camera the robot trusts less "
+          "(SessionOptions.condition_levels)");
 ABSL_FLAG(double, pcd_translate_m, 0.0,
           "per-frame random translation of the partial cloud, uniform in "
           "[-x, x] m per axis");
@@ -158,6 +163,19 @@ int main(int argc, char** argv) {
   for (absl::string_view m :
        absl::StrSplit(absl::GetFlag(FLAGS_absent), ',', absl::SkipEmpty())) {
     session.add_absent_modalities(std::string(m));
+  }
+  for (absl::string_view pair : absl::StrSplit(
+           absl::GetFlag(FLAGS_condition_levels), ',', absl::SkipEmpty())) {
+    const std::vector<absl::string_view> kv = absl::StrSplit(pair, '=');
+    int level = 0;
+    if (kv.size() != 2 || kv[0].empty() || !absl::SimpleAtoi(kv[1], &level)) {
+      spdlog::error("--condition_levels: expected modality=level, got '{}'",
+                    std::string(pair));
+      return 2;
+    }
+    mdf::v1::ConditionLevel* l = session.add_condition_levels();
+    l->set_modality(std::string(kv[0]));
+    l->set_level(level);
   }
   if (const int64_t seed = absl::GetFlag(FLAGS_sampling_seed); seed >= 0) {
     session.mutable_sampling()->set_seed(static_cast<uint64_t>(seed));

@@ -104,6 +104,24 @@ LevelDraw DrawLevels(const SamplerSpec& s, int64_t B, int64_t T, int64_t M,
         p.loss.select(2, m).masked_fill_(drop.expand({B, T}), false);
       }
     }
+    // Drawn after the dropout, so runs without it keep earlier sequences.
+    if (s.policy_noise_fraction > 0) {
+      const int64_t max_level =
+          s.policy_noise_max_level > 0 ? s.policy_noise_max_level : K - 1;
+      const torch::Tensor history =
+          (torch::arange(T).unsqueeze(0) < split.unsqueeze(1)) & valid_t;
+      for (const int m : s.policy_noise_indices) {
+        torch::Tensor lv = p.levels.select(2, m);
+        const torch::Tensor noised =
+            (torch::rand({B}) < s.policy_noise_fraction).view({B, 1}) &
+            history & (lv == 0);
+        const torch::Tensor level =
+            torch::randint(1, max_level + 1, {B, 1}, torch::kInt64)
+                .expand({B, T});
+        lv.copy_(torch::where(noised, level, lv));
+        p.loss.select(2, m).masked_fill_(noised, false);
+      }
+    }
     policy_rows = (torch::rand({B}) < s.policy_window_fraction).view({B, 1, 1});
     d.levels = torch::where(policy_rows, p.levels, d.levels);
     d.loss = torch::where(policy_rows, p.loss, d.loss);

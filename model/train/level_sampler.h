@@ -36,8 +36,16 @@ struct SamplerSpec {
   // independently per modality.
   std::vector<int> policy_dropout_indices;
   double policy_dropout_fraction = 0.0;
-  int action_index = -1;    // -1: the model has no action modality.
-  int pcd_full_index = -1;  // -1: no state-estimation target.
+  // Policy rows: each of these modalities' history cells (not dropped) is
+  // shown at one level uniform in [1, policy_noise_max_level] (per row,
+  // the same for every history frame), out of the loss, in this share of
+  // the rows — the contexts of a session whose SessionOptions.
+  // condition_levels mark that sensor as less trusted.
+  std::vector<int> policy_noise_indices;
+  double policy_noise_fraction = 0.0;
+  int policy_noise_max_level = 0;  // 0 = K-1.
+  int action_index = -1;           // -1: the model has no action modality.
+  int pcd_full_index = -1;         // -1: no state-estimation target.
 };
 
 // Levels [B, T, M] in {0..K-1} and the loss mask for B windows of T_max =
@@ -49,7 +57,9 @@ struct SamplerSpec {
 //    target at the actions' level; with policy_dropout_fraction > 0 the
 //    policy_dropout_indices modalities discarded in that share of them:
 //    noise-as-masking on the policy's own blocks, so a policy without the
-//    wrench or without state estimation is a context it was trained on);
+//    wrench or without state estimation is a context it was trained on;
+//    with policy_noise_fraction > 0 the policy_noise_indices modalities'
+//    history shown noised in that share of them);
 //    with sweep_window_fraction > 0 that
 //    share of the rows not given policy blocks gets a sweep block (below);
 //  - kBinaryMask: every row gets the policy blocks with history length

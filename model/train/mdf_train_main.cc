@@ -98,6 +98,16 @@ ABSL_FLAG(std::string, policy_dropout_modalities, "",
 ABSL_FLAG(double, policy_dropout_fraction, 0.0,
           "mdf: share of policy windows without each "
           "--policy_dropout_modalities modality, in [0, 1].");
+ABSL_FLAG(std::string, policy_noise_modalities, "",
+          "mdf: comma-separated modalities (e.g. pcd_partial) whose history "
+          "is shown noised, at one level uniform in [1, "
+          "--policy_noise_max_level], in --policy_noise_fraction of the "
+          "policy windows (what SessionOptions.condition_levels serve).");
+ABSL_FLAG(double, policy_noise_fraction, 0.0,
+          "mdf: share of policy windows with each --policy_noise_modalities "
+          "modality's history noised, in [0, 1].");
+ABSL_FLAG(int, policy_noise_max_level, 0,
+          "mdf: highest level of --policy_noise_modalities (0 = K-1).");
 ABSL_FLAG(double, sweep_window_fraction, 0.0,
           "mdf (iid sampler): share of the non-policy windows with one cell "
           "noised and every other cell clean (the sweeping anomaly score's "
@@ -313,6 +323,14 @@ absl::Status Run(const std::string& command) {
       return absl::InvalidArgumentError(
           "--policy_dropout_fraction must be in [0, 1]");
     }
+    o.policy_noise_modalities = absl::StrSplit(
+        absl::GetFlag(FLAGS_policy_noise_modalities), ',', absl::SkipEmpty());
+    o.policy_noise_fraction = absl::GetFlag(FLAGS_policy_noise_fraction);
+    if (o.policy_noise_fraction < 0 || o.policy_noise_fraction > 1) {
+      return absl::InvalidArgumentError(
+          "--policy_noise_fraction must be in [0, 1]");
+    }
+    o.policy_noise_max_level = absl::GetFlag(FLAGS_policy_noise_max_level);
     if (o.binary_max_history < 0) {
       return absl::InvalidArgumentError("--binary_max_history must be >= 0");
     }

@@ -302,10 +302,44 @@ torch::Tensor TorchDdimSample(MdfTransformer& net, const ModelConfig& config,
   torch::Tensor x = ToTensor(spec.values, {T, D});
   x = torch::where(target, ToTensor(spec.initial_noise, {T, D}), x);
   x = torch::where(discard, ToTensor(spec.discard_noise, {T, D}), x);
+  // Noised condition cells: √ᾱ_k x + √(1-ᾱ_k) ε at level k (the engine's
+  // rule); the clean values come back once every step has run.
+  std::vector<int64_t> cond_level(size_t(T) * M, 0);
+  bool any_noised = false;
+  for (size_t c = 0; c < spec.condition_levels.size(); ++c) {
+    if (spec.roles[c] != CellRole::kCondition) continue;
+    cond_level[c] = spec.condition_levels[c];
+    any_noised |= cond_level[c] > 0;
+  }
+  const torch::Tensor clean = x.clone();
+  torch::Tensor noised_mask = torch::zeros({T, D}, torch::kBool);
+  if (any_noised) {
+    std::vector<double> a(size_t(T) * D, 1.0), s(size_t(T) * D, 0.0);
+    for (int t = 0; t < T; ++t) {
+      for (int m = 0; m < M; ++m) {
+        const int64_t k = cond_level[t * M + m];
+        if (k == 0) continue;
+        for (int j = 0; j < config.modalities[m].feature_dim; ++j) {
+          const size_t i = size_t(t) * D + config.feature_offset(m) + j;
+          a[i] = std::sqrt(schedule.alpha_bar(k));
+          s[i] = std::sqrt(1 - schedule.alpha_bar(k));
+        }
+      }
+    }
+    const auto opts = torch::TensorOptions().dtype(torch::kFloat64);
+    const torch::Tensor at = torch::tensor(a, opts).view({T, D});
+    const torch::Tensor st = torch::tensor(s, opts).view({T, D});
+    noised_mask = st > 0;
+    const torch::Tensor noised =
+        at * x.to(torch::kFloat64) +
+        st * ToTensor(spec.condition_noise, {T, D}).to(torch::kFloat64);
+    x = torch::where(noised_mask, noised.to(torch::kFloat32), x);
+  }
   NormalRng rng(spec.seed);
   std::vector<float> z(size_t(T) * D);
   rng.Fill(z);  // The engine's initial and discard blocks.
   rng.Fill(z);
+  if (any_noised) rng.Fill(z);  // Its condition-noise block.
   const std::vector<int> taus = schedule.DdimTimesteps(spec.steps).value();
   const int steps = max_steps < 0 ? static_cast<int>(taus.size())
                                   : std::min<int>(max_steps, taus.size());
@@ -313,7 +347,7 @@ torch::Tensor TorchDdimSample(MdfTransformer& net, const ModelConfig& config,
     const int tau = taus[i];
     std::vector<int64_t> lv(size_t(T) * M);
     for (size_t c = 0; c < lv.size(); ++c) {
-      lv[c] = spec.roles[c] == CellRole::kCondition ? 0
+      lv[c] = spec.roles[c] == CellRole::kCondition ? cond_level[c]
               : spec.roles[c] == CellRole::kDiscard ? K - 1
                                                     : tau;
     }
@@ -335,6 +369,9 @@ torch::Tensor TorchDdimSample(MdfTransformer& net, const ModelConfig& config,
       v = v + sigma * ToTensor(z, {T, D}).to(torch::kFloat64);
     }
     x = torch::where(target, v.to(torch::kFloat32), x);
+  }
+  if (steps == static_cast<int>(taus.size())) {
+    x = torch::where(noised_mask, clean, x);
   }
   return x;
 }

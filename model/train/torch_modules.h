@@ -159,8 +159,9 @@ std::vector<float> ToVector(const torch::Tensor& t);
 
 // DDIM over a block spec, the same algorithm and conventions as
 // DdimSampleJob (model/sampling_job.h); initial_noise and discard_noise are
-// REQUIRED here ([T, D]); eta > 0 draws z from NormalRng(spec.seed) after
-// the two [T, D] blocks, as the engine does. Runs the first `max_steps`
+// REQUIRED here ([T, D]), and condition_noise too when a condition cell has
+// a level > 0; eta > 0 draws z from NormalRng(spec.seed) after the [T, D]
+// blocks, as the engine does. Runs the first `max_steps`
 // steps (-1 = all). Returns the [T, D] iterate.
 torch::Tensor TorchDdimSample(MdfTransformer& net, const ModelConfig& config,
                               const NoiseSchedule& schedule,

@@ -47,6 +47,25 @@ namespace {
 constexpr char kAeFormat[] = "mdf_ae";
 constexpr char kAeFormatVersion[] = "1";
 
+// Model indices of a policy-block flag's modalities (never the action,
+// which the policy samples); INVALID_ARGUMENT naming `flag` and the name.
+absl::StatusOr<std::vector<int>> PolicyModalityIndices(
+    const ModelConfig& config, const std::vector<std::string>& names,
+    absl::string_view flag) {
+  std::vector<int> indices;
+  for (const std::string& name : names) {
+    absl::StatusOr<int> m = config.ModalityIndex(name);
+    if (!m.ok() || name == "action") {
+      return absl::InvalidArgumentError(
+          absl::StrCat(flag, ": '", name,
+                       m.ok() ? "' is the action, which a policy must sample"
+                              : "' is not a modality of this model"));
+    }
+    indices.push_back(*m);
+  }
+  return indices;
+}
+
 // Runs `body`, turning libtorch / std exceptions into INTERNAL errors.
 template <typename T>
 absl::StatusOr<T> TorchGuard(const char* what,
@@ -762,16 +781,19 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   }
   MDF_RETURN_IF_ERROR(config.Validate());
   // Checked before the (minutes-long) featurization of the data.
-  std::vector<int> dropout_indices;
-  for (const std::string& name : o.policy_dropout_modalities) {
-    absl::StatusOr<int> m = config.ModalityIndex(name);
-    if (!m.ok() || name == "action") {
-      return absl::InvalidArgumentError(
-          absl::StrCat("--policy_dropout_modalities: '", name,
-                       m.ok() ? "' is the action, which a policy must sample"
-                              : "' is not a modality of this model"));
-    }
-    dropout_indices.push_back(*m);
+  MDF_ASSIGN_OR_RETURN(
+      const std::vector<int> dropout_indices,
+      PolicyModalityIndices(config, o.policy_dropout_modalities,
+                            "--policy_dropout_modalities"));
+  MDF_ASSIGN_OR_RETURN(const std::vector<int> noise_indices,
+                       PolicyModalityIndices(config, o.policy_noise_modalities,
+                                             "--policy_noise_modalities"));
+  if (o.policy_noise_max_level < 0 ||
+      o.policy_noise_max_level >= config.schedule.num_train_steps) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--policy_noise_max_level: must be in [0, ",
+                     config.schedule.num_train_steps - 1, "], got ",
+                     o.policy_noise_max_level));
   }
   const int M = config.num_modalities(), D = config.feature_dim();
   if (config.transformer.d_model < D) {
@@ -889,6 +911,9 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   sampler.binary_max_history = o.binary_max_history;
   sampler.policy_dropout_fraction = o.policy_dropout_fraction;
   sampler.policy_dropout_indices = dropout_indices;
+  sampler.policy_noise_fraction = o.policy_noise_fraction;
+  sampler.policy_noise_indices = noise_indices;
+  sampler.policy_noise_max_level = o.policy_noise_max_level;
   sampler.action_index = action_index;
   if (auto m = config.ModalityIndex("pcd_full"); m.ok()) {
     sampler.pcd_full_index = *m;
@@ -977,6 +1002,9 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       {"binary_max_history", o.binary_max_history},
       {"policy_dropout_modalities", o.policy_dropout_modalities},
       {"policy_dropout_fraction", o.policy_dropout_fraction},
+      {"policy_noise_modalities", o.policy_noise_modalities},
+      {"policy_noise_fraction", o.policy_noise_fraction},
+      {"policy_noise_max_level", o.policy_noise_max_level},
       {"weights", "ema"},
       {"train_loss", report.train_loss},
       {"valid_loss", std::isfinite(report.valid_loss)

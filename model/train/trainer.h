@@ -123,6 +123,13 @@ struct MdfOptions {
   // estimation ("pcd_full"), which clean policy blocks never show.
   std::vector<std::string> policy_dropout_modalities;
   double policy_dropout_fraction = 0.0;
+  // i.i.d. sampler's policy rows: each of these modalities' (not "action")
+  // history shown at one uniform level in [1, policy_noise_max_level]
+  // (0 = K-1) in this share of them — the contexts a session's
+  // condition_levels give (SessionOptions.condition_levels).
+  std::vector<std::string> policy_noise_modalities;
+  double policy_noise_fraction = 0.0;
+  int policy_noise_max_level = 0;
   // Fraction of training windows shorter than t_max (uniform in
   // [2, t_max - 1]), so every T <= t_max is seen.
   double short_window_fraction = 0.2;

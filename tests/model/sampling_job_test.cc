@@ -181,6 +181,67 @@ TEST_F(DdimSampleJobTest, ExplicitNoiseHookReproducesRngDraws) {
   EXPECT_EQ(Sample(from_rng), Sample(explicit_noise));
 }
 
+TEST_F(DdimSampleJobTest, NoisedConditionShownAtItsLevelAndReturnedClean) {
+  SampleSpec spec = PolicySpec(4, 5, 0.0f, 11);
+  spec.condition_levels.assign(size_t(4) * M_, 0);
+  const int noised_cell = 1 * M_ + 0;  // t=1, first modality: a condition.
+  ASSERT_EQ(spec.roles[noised_cell], CellRole::kCondition);
+  spec.condition_levels[noised_cell] = 300;
+  auto job = *DdimSampleJob::Create(*model_, spec);
+  // The model sees sqrt(ab) x + sqrt(1-ab) eps, eps the RNG's third block.
+  NormalRng rng(11);
+  std::vector<float> block(size_t(4) * D_);
+  rng.Fill(block);
+  rng.Fill(block);
+  rng.Fill(block);
+  const double ab = model_->schedule().alpha_bar(300);
+  const ModelConfig& c = model_->config();
+  const WindowRef w = job->PendingWindows()[0];
+  EXPECT_EQ(w.levels[noised_cell], 300);
+  EXPECT_EQ(w.levels[0 * M_ + 0], 0);  // The other frame stays clean.
+  for (int j = 0; j < c.modalities[0].feature_dim; ++j) {
+    const size_t i = size_t(D_) + c.feature_offset(0) + j;
+    EXPECT_NEAR(w.features[i],
+                std::sqrt(ab) * spec.values[i] + std::sqrt(1 - ab) * block[i],
+                1e-6)
+        << j;
+  }
+  ASSERT_THAT(RunJob(*model_, *job, &ws_), IsOk());
+  const auto cond = Mask(spec, CellRole::kCondition);
+  for (size_t i = 0; i < cond.size(); ++i) {
+    if (cond[i]) {
+      EXPECT_EQ(std::memcmp(&job->result()[i], &spec.values[i], 4), 0) << i;
+    }
+  }
+  // The noised context changes what is sampled.
+  EXPECT_NE(Sample(spec), Sample(PolicySpec(4, 5, 0.0f, 11)));
+}
+
+TEST_F(DdimSampleJobTest, AllZeroConditionLevelsEqualNone) {
+  for (float eta : {0.0f, 1.0f}) {
+    SampleSpec zero = PolicySpec(5, 6, eta, 8);
+    zero.condition_levels.assign(size_t(5) * M_, 0);
+    // A level at a target cell is ignored and draws no extra noise.
+    zero.condition_levels[4 * M_ + 2] = 500;
+    EXPECT_EQ(Sample(zero), Sample(PolicySpec(5, 6, eta, 8))) << eta;
+  }
+}
+
+TEST_F(DdimSampleJobTest, ConditionNoiseHookReproducesRngDraw) {
+  SampleSpec from_rng = PolicySpec(4, 5, 0.0f, 31);
+  from_rng.condition_levels.assign(size_t(4) * M_, 0);
+  from_rng.condition_levels[1 * M_ + 1] = 700;
+  SampleSpec hooked = from_rng;
+  hooked.seed = 999;
+  NormalRng rng(31);
+  for (auto* v : {&hooked.initial_noise, &hooked.discard_noise,
+                  &hooked.condition_noise}) {
+    v->resize(size_t(4) * D_);
+    rng.Fill(*v);
+  }
+  EXPECT_EQ(Sample(from_rng), Sample(hooked));
+}
+
 TEST_F(DdimSampleJobTest, ValidationNamesTheField) {
   SampleSpec s = PolicySpec(4, 10, 0.0f, 1);
   s.num_timesteps = 7;
@@ -207,6 +268,21 @@ TEST_F(DdimSampleJobTest, ValidationNamesTheField) {
   EXPECT_THAT(
       DdimSampleJob::Create(*model_, s),
       StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("initial_noise")));
+  s = PolicySpec(4, 10, 0.0f, 1);
+  s.condition_levels.assign(3, 0);
+  EXPECT_THAT(DdimSampleJob::Create(*model_, s),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("condition_levels: must be empty or hold")));
+  s.condition_levels.assign(size_t(4) * M_, 0);
+  s.condition_levels[M_] = 1000;
+  EXPECT_THAT(DdimSampleJob::Create(*model_, s),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("must be in [0, 999], got 1000")));
+  s.condition_levels[M_] = 10;
+  s.condition_noise = {1.0f};
+  EXPECT_THAT(DdimSampleJob::Create(*model_, s),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("condition_noise")));
   s = PolicySpec(4, 10, 0.0f, 1);
   s.values[D_ + 1] = std::nanf("");  // t=1 wrench: condition.
   EXPECT_THAT(DdimSampleJob::Create(*model_, s),

@@ -212,6 +212,24 @@ TEST_F(GrpcServiceTest, SampleHonoursAnExplicitBlockSpec) {
   EXPECT_EQ(response.targets(1).modality(), "wrench");
   EXPECT_EQ(response.targets(1).space(), mdf::v1::VALUE_SPACE_RAW);
   EXPECT_EQ(response.targets(2).modality(), "reward");
+
+  // The same spec and seed with the clouds shown at level 300: other
+  // targets (the context changed), same layout.
+  request.mutable_sampling()->set_seed(3);
+  mdf::v1::SampleResponse clean;
+  ASSERT_TRUE(server_->stub->Sample(Ctx().get(), request, &clean).ok());
+  request.mutable_blocks(kPcd)->set_condition_level(300);
+  mdf::v1::SampleResponse noised;
+  ASSERT_TRUE(server_->stub->Sample(Ctx().get(), request, &noised).ok());
+  ASSERT_EQ(noised.targets_size(), 3);
+  float diff = 0.0f;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < clean.targets(i).values_size(); ++j) {
+      diff = std::max(diff, std::abs(clean.targets(i).values(j) -
+                                     noised.targets(i).values(j)));
+    }
+  }
+  EXPECT_GT(diff, 1e-6f);
 }
 
 struct BadInput {
@@ -258,6 +276,14 @@ TEST_F(GrpcServiceTest, BadInputsAreRejectedNamingTheFieldAndExpectedValue) {
       {"empty point cloud",
        [](auto* r) { r->mutable_history(0)->mutable_pcd_partial()->Clear(); },
        grpc::StatusCode::INVALID_ARGUMENT, "point cloud has no points"},
+      {"condition level out of range",
+       [](auto* r) {
+         mdf::v1::ConditionLevel* l = r->add_condition_levels();
+         l->set_modality("pcd_partial");
+         l->set_level(1000);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "condition_levels[0].level: must be in [0, 999], got 1000"},
       {"empty frame", [](auto* r) { r->mutable_history(1)->Clear(); },
        grpc::StatusCode::INVALID_ARGUMENT, "history[1]: frame is empty"},
       {"unknown extra modality",
@@ -340,6 +366,13 @@ TEST_F(GrpcServiceTest, BadInputsAreRejectedNamingTheFieldAndExpectedValue) {
   EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
   EXPECT_THAT(s.error_message(),
               HasSubstr("blocks[0].roles: expected one role per frame (1)"));
+  sample.mutable_blocks(0)->add_roles(mdf::v1::CELL_ROLE_CONDITION);
+  sample.mutable_blocks(0)->set_condition_level(-3);
+  s = server_->stub->Sample(Ctx().get(), sample, &sr);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(),
+              HasSubstr("blocks[0].condition_level: must be in [0, 999], "
+                        "got -3"));
   // The server is still healthy after all of that.
   mdf::v1::SampleActionsResponse ok;
   EXPECT_TRUE(
@@ -583,23 +616,33 @@ TEST_F(GrpcServiceTest, StreamHistoryFramesEnterTheWindowWithoutChunks) {
   EXPECT_GT(MaxActionDiff(b[0], c[0]), 1e-6f);
 }
 
+// The chunks of a seeded session (h = 2, H = 2) over one frame, its options
+// changed by `edit`.
+std::vector<mdf::v1::ActionChunk> OneFrameSession(
+    mdf::v1::MdfService::Stub& stub,
+    const std::function<void(mdf::v1::SessionOptions*)>& edit) {
+  grpc::ClientContext ctx;
+  std::unique_ptr<Stream> stream = stub.StreamControl(&ctx);
+  mdf::v1::ControlRequest open = OpenRequest(2, 2);
+  open.mutable_open()->mutable_sampling()->set_seed(7);
+  edit(open.mutable_open());
+  EXPECT_TRUE(stream->Write(open));
+  mdf::v1::ControlResponse response;
+  EXPECT_TRUE(stream->Read(&response));
+  EXPECT_TRUE(stream->Write(FrameRequest(0)));
+  stream->WritesDone();
+  std::vector<mdf::v1::ActionChunk> chunks = DrainChunks(*stream);
+  EXPECT_TRUE(stream->Finish().ok());
+  return chunks;
+}
+
 TEST_F(GrpcServiceTest, StreamEstimateStateSamplesTheHistoryFullCloud) {
   // Same frames and seed; only the role of the history pcd_full cells
   // differs (discard vs target), which must change the sampled actions.
   auto run = [&](bool estimate) {
-    grpc::ClientContext ctx;
-    std::unique_ptr<Stream> stream = server_->stub->StreamControl(&ctx);
-    mdf::v1::ControlRequest open = OpenRequest(2, 2);
-    open.mutable_open()->set_estimate_state(estimate);
-    open.mutable_open()->mutable_sampling()->set_seed(7);
-    EXPECT_TRUE(stream->Write(open));
-    mdf::v1::ControlResponse response;
-    EXPECT_TRUE(stream->Read(&response));
-    EXPECT_TRUE(stream->Write(FrameRequest(0)));
-    stream->WritesDone();
-    std::vector<mdf::v1::ActionChunk> chunks = DrainChunks(*stream);
-    EXPECT_TRUE(stream->Finish().ok());
-    return chunks;
+    return OneFrameSession(*server_->stub, [&](mdf::v1::SessionOptions* o) {
+      o->set_estimate_state(estimate);
+    });
   };
   const std::vector<mdf::v1::ActionChunk> with = run(true);
   const std::vector<mdf::v1::ActionChunk> without = run(false);
@@ -610,6 +653,27 @@ TEST_F(GrpcServiceTest, StreamEstimateStateSamplesTheHistoryFullCloud) {
   EXPECT_GT(MaxActionDiff(with[0], without[0]), 1e-6f);
   // Seeded: the difference is the roles, not noise.
   EXPECT_EQ(MaxActionDiff(with[0], again[0]), 0.0f);
+}
+
+TEST_F(GrpcServiceTest, StreamConditionLevelShowsTheCloudNoised) {
+  // Same frames and seed; only the level at which the history pcd_partial
+  // is shown differs, which must change the sampled actions.
+  auto run = [&](int level) {
+    return OneFrameSession(*server_->stub, [&](mdf::v1::SessionOptions* o) {
+      if (level == 0) return;
+      mdf::v1::ConditionLevel* l = o->add_condition_levels();
+      l->set_modality("pcd_partial");
+      l->set_level(level);
+    });
+  };
+  const std::vector<mdf::v1::ActionChunk> noised = run(400);
+  const std::vector<mdf::v1::ActionChunk> clean = run(0);
+  const std::vector<mdf::v1::ActionChunk> again = run(400);
+  ASSERT_EQ(noised.size(), 1u);
+  ASSERT_EQ(clean.size(), 1u);
+  ASSERT_EQ(again.size(), 1u);
+  EXPECT_GT(MaxActionDiff(noised[0], clean[0]), 1e-6f);
+  EXPECT_EQ(MaxActionDiff(noised[0], again[0]), 0.0f);
 }
 
 TEST_F(GrpcServiceTest, StreamDisconnectAndIdleTimeoutReapTheSession) {
@@ -661,6 +725,23 @@ TEST_F(GrpcServiceTest, StreamRejectsBadOptionsAndBadFrames) {
     const grpc::Status s = stream->Finish();
     EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
     EXPECT_THAT(s.error_message(), HasSubstr("open.horizon"));
+  }
+  {
+    grpc::ClientContext ctx;
+    std::unique_ptr<Stream> stream = server_->stub->StreamControl(&ctx);
+    mdf::v1::ControlRequest open = OpenRequest(2, 2);
+    open.mutable_open()->add_absent_modalities("wrench");
+    mdf::v1::ConditionLevel* l = open.mutable_open()->add_condition_levels();
+    l->set_modality("wrench");
+    l->set_level(100);
+    ASSERT_TRUE(stream->Write(open));
+    mdf::v1::ControlResponse response;
+    EXPECT_FALSE(stream->Read(&response));
+    const grpc::Status s = stream->Finish();
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(),
+                HasSubstr("open.condition_levels[0].modality: 'wrench' is in "
+                          "open.absent_modalities"));
   }
   grpc::ClientContext ctx;
   std::unique_ptr<Stream> stream = server_->stub->StreamControl(&ctx);

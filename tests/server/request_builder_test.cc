@@ -117,6 +117,61 @@ TEST_F(RequestBuilderTest, WorldActionAndStateEstimateAddTargets) {
   EXPECT_EQ(Role(*spec, 1, kFull), C::kTarget);
 }
 
+TEST_F(RequestBuilderTest, ConditionLevelsNoiseOnlyThatModalitysHistory) {
+  mdf::v1::SampleActionsRequest request;
+  for (int t = 0; t < 2; ++t) *request.add_history() = testing::TestFrame(t);
+  request.set_horizon(3);
+  mdf::v1::ConditionLevel* level = request.add_condition_levels();
+  level->set_modality("pcd_partial");
+  level->set_level(200);
+  absl::StatusOr<SampleSpec> spec = BuildSampleActions(served_, request);
+  ASSERT_THAT(spec, IsOk());
+  ASSERT_EQ(spec->condition_levels.size(), size_t(5) * kM);
+  for (int t = 0; t < 5; ++t) {
+    for (int m = 0; m < kM; ++m) {
+      const bool noised = t < 2 && m == kPcd;
+      EXPECT_EQ(spec->condition_levels[t * kM + m], noised ? 200 : 0)
+          << t << "," << m;
+    }
+  }
+  // Roles are those of the clean request.
+  request.clear_condition_levels();
+  absl::StatusOr<SampleSpec> clean = BuildSampleActions(served_, request);
+  ASSERT_THAT(clean, IsOk());
+  EXPECT_EQ(spec->roles, clean->roles);
+  EXPECT_TRUE(clean->condition_levels.empty());
+}
+
+TEST_F(RequestBuilderTest, BadConditionLevelsNameTheEntry) {
+  mdf::v1::SampleActionsRequest request;
+  for (int t = 0; t < 2; ++t) *request.add_history() = testing::TestFrame(t);
+  request.set_horizon(3);
+  mdf::v1::ConditionLevel* a = request.add_condition_levels();
+  a->set_modality("camera");
+  a->set_level(5);
+  EXPECT_THAT(BuildSampleActions(served_, request),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("condition_levels[0].modality: unknown "
+                                 "modality 'camera'")));
+  a->set_modality("wrench");
+  a->set_level(1000);
+  EXPECT_THAT(
+      BuildSampleActions(served_, request),
+      StatusIs(absl::StatusCode::kInvalidArgument,
+               HasSubstr("condition_levels[0].level: must be in [0, 999], "
+                         "got 1000")));
+  a->set_level(-1);
+  EXPECT_THAT(BuildSampleActions(served_, request),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("condition_levels[0].level")));
+  a->set_level(10);
+  *request.add_condition_levels() = *a;
+  EXPECT_THAT(BuildSampleActions(served_, request),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("condition_levels[1].modality: 'wrench' "
+                                 "already given in condition_levels[0]")));
+}
+
 TEST_F(RequestBuilderTest, PredictFutureConditionsFutureActions) {
   mdf::v1::PredictFutureRequest request;
   *request.add_history() = testing::TestFrame(1);

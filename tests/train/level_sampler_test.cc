@@ -199,6 +199,44 @@ TEST(LevelSamplerTest, PolicyDropoutDiscardsEachModalityInItsShareOfRows) {
   EXPECT_NEAR(neither / double(kB), 0.49, 0.08);
 }
 
+TEST(LevelSamplerTest, PolicyNoiseShowsTheHistoryAtOneLevelPerRow) {
+  torch::manual_seed(9);
+  // Modality 0 (clean) marks the split; the wrench is noised / dropped.
+  constexpr int kClean = 0, kNoised = 2;
+  SamplerSpec s = PolicySpec(1.0, /*discard=*/true);
+  s.policy_dropout_indices = {kNoised};
+  s.policy_dropout_fraction = 0.2;
+  s.policy_noise_indices = {kNoised};
+  s.policy_noise_fraction = 0.5;
+  s.policy_noise_max_level = 400;
+  const torch::Tensor lengths = torch::full({kB}, kT, torch::kInt64);
+  const LevelDraw d = DrawLevels(s, kB, kT, kM, kK, lengths);
+  int noised = 0, dropped = 0;
+  for (int64_t b = 0; b < kB; ++b) {
+    const int64_t h = Split(d.levels[b]);
+    const int64_t k0 = d.levels[b][0][kNoised].item<int64_t>();
+    for (int64_t t = 0; t < h; ++t) {
+      // One level for the whole history; the other modalities stay clean.
+      EXPECT_EQ(d.levels[b][t][kNoised].item<int64_t>(), k0);
+      EXPECT_EQ(d.levels[b][t][kClean].item<int64_t>(), 0);
+    }
+    for (int64_t t = h; t < kT; ++t) {
+      EXPECT_EQ(d.levels[b][t][kNoised].item<int64_t>(), kK - 1);
+    }
+    // Never a target: the actions are, and only they (and the state).
+    EXPECT_FALSE(d.loss[b].select(1, kNoised).any().item<bool>());
+    EXPECT_EQ(d.loss[b].select(1, kAction).sum().item<int64_t>(), kT - h);
+    if (k0 == kK - 1) {
+      ++dropped;  // Dropout wins over noise.
+    } else if (k0 > 0) {
+      EXPECT_LE(k0, 400);
+      ++noised;
+    }
+  }
+  EXPECT_NEAR(dropped / double(kB), 0.2, 0.06);
+  EXPECT_NEAR(noised / double(kB), 0.8 * 0.5, 0.08);
+}
+
 TEST(LevelSamplerTest, SweepRowsNoiseOneValidCellInTheLoss) {
   torch::manual_seed(7);
   SamplerSpec s = PolicySpec(0.0, /*discard=*/false);

@@ -260,6 +260,37 @@ TEST_F(ParityTest, FullTenStepSampleMatches) {
   }
 }
 
+TEST_F(ParityTest, NoisedConditionSampleMatches) {
+  for (const float eta : {0.0f, 0.7f}) {
+    SampleSpec spec = PolicySpec(config_, 5, 10, eta);
+    spec.condition_levels.assign(size_t(5) * M(), 0);
+    spec.condition_levels[0 * M() + 0] = 250;  // Older frame, noised more.
+    spec.condition_levels[1 * M() + 0] = 100;
+    spec.condition_noise = Normal(size_t(5) * D(), 10);
+    for (const int max_steps : {1, -1}) {
+      auto job = DdimSampleJob::Create(*model_, spec);
+      ASSERT_THAT(job, IsOk());
+      ForwardWorkspace ws;
+      if (max_steps < 0) {
+        ASSERT_THAT(RunJob(*model_, **job, &ws), IsOk());
+      } else {
+        const WindowRef w = (*job)->PendingWindows()[0];
+        std::vector<float> eps(size_t(w.num_timesteps) * D());
+        float* out[] = {eps.data()};
+        ASSERT_THAT(model_->PredictNoise({&w, 1}, out, &ws), IsOk());
+        const float* in[] = {eps.data()};
+        (*job)->Advance(in);
+      }
+      const std::vector<float> eigen((*job)->result().begin(),
+                                     (*job)->result().end());
+      const std::vector<float> ref = ToVector(
+          TorchDdimSample(net_->mdf, config_, *schedule_, spec, max_steps));
+      EXPECT_LE(MaxAbsDiff(eigen, ref), kTol)
+          << "eta " << eta << " steps " << max_steps;
+    }
+  }
+}
+
 TEST_F(ParityTest, AnomalyMapMatchesForSweepingAndGlobal) {
   for (const AnomalyMode mode :
        {AnomalyMode::kSweeping, AnomalyMode::kGlobal}) {

@@ -165,6 +165,9 @@ TEST_F(TrainerTest, PolicyWindowsWithDiscardedPastActionsAreRecorded) {
   mo.discard_past_actions = true;
   mo.policy_dropout_modalities = {"wrench"};
   mo.policy_dropout_fraction = 0.25;
+  mo.policy_noise_modalities = {"wrench"};
+  mo.policy_noise_fraction = 0.5;
+  mo.policy_noise_max_level = 300;
   auto report = TrainMdf(mo);
   ASSERT_THAT(report, IsOk());
   EXPECT_TRUE(std::isfinite(report->valid_loss));
@@ -177,6 +180,10 @@ TEST_F(TrainerTest, PolicyWindowsWithDiscardedPastActionsAreRecorded) {
   EXPECT_EQ(c.provenance.at("discard_past_actions"), true);
   EXPECT_EQ(c.provenance.at("policy_dropout_fraction"), 0.25);
   EXPECT_EQ(c.provenance.at("policy_dropout_modalities"),
+            nlohmann::json::array({"wrench"}));
+  EXPECT_EQ(c.provenance.at("policy_noise_fraction"), 0.5);
+  EXPECT_EQ(c.provenance.at("policy_noise_max_level"), 300);
+  EXPECT_EQ(c.provenance.at("policy_noise_modalities"),
             nlohmann::json::array({"wrench"}));
 }
 
@@ -197,6 +204,18 @@ TEST_F(TrainerTest, ErrorsNameTheProblem) {
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kInvalidArgument,
                                      HasSubstr("not a modality")));
   mo.policy_dropout_modalities.clear();
+  mo.policy_noise_modalities = {"action"};
+  EXPECT_THAT(TrainMdf(mo),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("--policy_noise_modalities: 'action'")));
+  mo.policy_noise_modalities = {"wrench"};
+  mo.policy_noise_max_level = 1000;
+  EXPECT_THAT(TrainMdf(mo),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("--policy_noise_max_level: must be in [0, "
+                                 "999], got 1000")));
+  mo.policy_noise_modalities.clear();
+  mo.policy_noise_max_level = 0;
   mo.data_path =
       ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_missing.h5";
   EXPECT_THAT(TrainMdf(mo), StatusIs(absl::StatusCode::kNotFound));
