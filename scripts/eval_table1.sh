@@ -8,6 +8,8 @@
 # Rows: expert mdf_policy mdf_wa mdf_noisy mdf_noisy_cond mdf_no_wrench_test
 #       mdf_no_wrench_trained mdf_no_state binary binary_noisy binary_h2
 #       binary_h2_noisy policy_h1 policy_h2 policy_h2_ddim
+#       mdf_h8 mdf_h8_noisy mdf_h8_h8 mdf_h8_noisy_h8 binary_h8_h8
+#       binary_h8_noisy_h8   (the *_h8 suffix: history 8, horizon 2)
 # A model is served as NAME (newest version) or NAME:VERSION (pinned), and
 # sampled with its own defaults (steps, eta: `mdfctl info`) unless a row
 # says otherwise.
@@ -23,6 +25,7 @@ build="${MDF_BUILD_DIR:-$root/build}"
 port="${MDF_EVAL_PORT:-50071}"
 noise="${MDF_EVAL_NOISE_M:-0.01}"
 cond_level="${MDF_EVAL_COND_LEVEL:-200}"
+h8=(--history=8 --horizon=2 --execute=2)  # t_max 10: h 8 leaves H 2.
 episodes=50
 seed=1000
 out="$root/results/table1"
@@ -75,6 +78,15 @@ for row in "${selected[@]}"; do
     binary_h2) run "$row" peg_insert_binary:2 --estimate_state=false ;;
     binary_h2_noisy)
       run "$row" peg_insert_binary:2 --estimate_state=false \
+        --pcd_translate_m="$noise" ;;
+    mdf_h8) run "$row" peg_insert_h8:1 ;;
+    mdf_h8_noisy) run "$row" peg_insert_h8:1 --pcd_translate_m="$noise" ;;
+    mdf_h8_h8) run "$row" peg_insert_h8:1 "${h8[@]}" ;;
+    mdf_h8_noisy_h8)
+      run "$row" peg_insert_h8:1 "${h8[@]}" --pcd_translate_m="$noise" ;;
+    binary_h8_h8) run "$row" peg_insert_binary:3 --estimate_state=false "${h8[@]}" ;;
+    binary_h8_noisy_h8)
+      run "$row" peg_insert_binary:3 --estimate_state=false "${h8[@]}" \
         --pcd_translate_m="$noise" ;;
     policy_h1) run "$row" peg_insert_policy:2 --history=1 ;;
     policy_h2) run "$row" peg_insert_policy:3 --history=2 --sampling_seed=1 ;;

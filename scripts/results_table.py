@@ -23,6 +23,14 @@ TABLE1_ROWS = [
     ("binary_h2", "Binary-mask baseline, h <= 2, past actions discarded, "
                   "no `pcd_full` (`peg_insert_binary/2`)"),
     ("binary_h2_noisy", "the same baseline, noisy point cloud"),
+    ("mdf_h8", "MDF-Policy (`peg_insert_h8/1`, policy windows h <= 8)"),
+    ("mdf_h8_noisy", "the same, noisy point cloud"),
+    ("mdf_h8_h8", "the same at history 8 (horizon 2)"),
+    ("mdf_h8_noisy_h8", "the same at history 8, noisy point cloud"),
+    ("binary_h8_h8", "Binary-mask baseline, h <= 8 (`peg_insert_binary/3`), "
+                     "at history 8"),
+    ("binary_h8_noisy_h8", "the same baseline at history 8, noisy point "
+                           "cloud"),
     ("policy_h1", "Policy windows only, h = 1, past actions discarded "
                   "(`peg_insert_policy/2`, not an MDF)"),
     ("policy_h2", "Policy windows only, h <= 2, past actions discarded, "
