@@ -8,8 +8,8 @@
 # Rows: expert mdf_policy mdf_wa mdf_noisy mdf_noisy_cond mdf_no_wrench_test
 #       mdf_no_wrench_trained mdf_no_state binary binary_noisy binary_h2
 #       binary_h2_noisy policy_h1 policy_h2 policy_h2_ddim
-#       mdf_h8 mdf_h8_noisy mdf_h8_h8 mdf_h8_noisy_h8 binary_h8_h8
-#       binary_h8_noisy_h8   (the *_h8 suffix: history 8, horizon 2)
+#       mdf_h8 mdf_h8_noisy mdf_h8_h8 mdf_h8_noisy_h8 binary_h8 binary_h8_noisy
+#       binary_h8_h8 binary_h8_noisy_h8   (a second _h8: history 8, horizon 2)
 # A model is served as NAME (newest version) or NAME:VERSION (pinned), and
 # sampled with its own defaults (steps, eta: `mdfctl info`) unless a row
 # says otherwise.
@@ -84,6 +84,10 @@ for row in "${selected[@]}"; do
     mdf_h8_h8) run "$row" peg_insert_h8:1 "${h8[@]}" ;;
     mdf_h8_noisy_h8)
       run "$row" peg_insert_h8:1 "${h8[@]}" --pcd_translate_m="$noise" ;;
+    binary_h8) run "$row" peg_insert_binary:3 --estimate_state=false ;;
+    binary_h8_noisy)
+      run "$row" peg_insert_binary:3 --estimate_state=false \
+        --pcd_translate_m="$noise" ;;
     binary_h8_h8) run "$row" peg_insert_binary:3 --estimate_state=false "${h8[@]}" ;;
     binary_h8_noisy_h8)
       run "$row" peg_insert_binary:3 --estimate_state=false "${h8[@]}" \

@@ -27,8 +27,9 @@ TABLE1_ROWS = [
     ("mdf_h8_noisy", "the same, noisy point cloud"),
     ("mdf_h8_h8", "the same at history 8 (horizon 2)"),
     ("mdf_h8_noisy_h8", "the same at history 8, noisy point cloud"),
-    ("binary_h8_h8", "Binary-mask baseline, h <= 8 (`peg_insert_binary/3`), "
-                     "at history 8"),
+    ("binary_h8", "Binary-mask baseline, h <= 8 (`peg_insert_binary/3`)"),
+    ("binary_h8_noisy", "the same baseline, noisy point cloud"),
+    ("binary_h8_h8", "the same baseline at history 8 (horizon 2)"),
     ("binary_h8_noisy_h8", "the same baseline at history 8, noisy point "
                            "cloud"),
     ("policy_h1", "Policy windows only, h = 1, past actions discarded "
