@@ -417,36 +417,57 @@ absl::StatusOr<mdf::v1::CellValue> MakeCellValue(const Model& model, int t,
 
 }  // namespace
 
+namespace {
+
+// Index of modality `name`, listed as `list`[i] of a request, where `given`
+// (one entry per modality, -1 = not yet) records which entry named each
+// one: INVALID_ARGUMENT "<list>[i].modality" when unknown or listed twice.
+absl::StatusOr<int> ModalityListedOnce(const ModelConfig& config,
+                                       const std::string& name,
+                                       absl::string_view list, int i,
+                                       std::vector<int>& given) {
+  const std::string field = absl::StrCat(list, "[", i, "].modality");
+  absl::StatusOr<int> m = config.ModalityIndex(name);
+  if (!m.ok()) {
+    return Invalid(field,
+                   absl::StrCat("unknown modality '", name,
+                                "' (modalities: ", ModalityList(config), ")"));
+  }
+  if (given[*m] >= 0) {
+    return Invalid(field, absl::StrCat("'", name, "' already given in ", list,
+                                       "[", given[*m], "]"));
+  }
+  given[*m] = i;
+  return *m;
+}
+
+// INVALID_ARGUMENT naming `field` unless 0 <= level < K.
+absl::Status CheckConditionLevel(const Model& model, int32_t level,
+                                 absl::string_view field) {
+  const int K = model.schedule().num_train_steps();
+  if (level < 0 || level >= K) {
+    return Invalid(field,
+                   absl::StrCat("must be in [0, ", K - 1, "], got ", level));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::StatusOr<std::vector<int32_t>> ResolveConditionLevels(
     const Model& model,
     const google::protobuf::RepeatedPtrField<mdf::v1::ConditionLevel>& levels,
     const std::string& field) {
   const ModelConfig& config = model.config();
-  const int K = model.schedule().num_train_steps();
   std::vector<int32_t> out(config.num_modalities(), 0);
   std::vector<int> given(config.num_modalities(), -1);
   for (int i = 0; i < levels.size(); ++i) {
     const mdf::v1::ConditionLevel& l = levels[i];
-    const std::string entry = absl::StrCat(field, "[", i, "]");
-    absl::StatusOr<int> m = config.ModalityIndex(l.modality());
-    if (!m.ok()) {
-      return Invalid(
-          absl::StrCat(entry, ".modality"),
-          absl::StrCat("unknown modality '", l.modality(),
-                       "' (modalities: ", ModalityList(config), ")"));
-    }
-    if (given[*m] >= 0) {
-      return Invalid(absl::StrCat(entry, ".modality"),
-                     absl::StrCat("'", l.modality(), "' already given in ",
-                                  field, "[", given[*m], "]"));
-    }
-    given[*m] = i;
-    if (l.level() < 0 || l.level() >= K) {
-      return Invalid(
-          absl::StrCat(entry, ".level"),
-          absl::StrCat("must be in [0, ", K - 1, "], got ", l.level()));
-    }
-    out[*m] = l.level();
+    MDF_ASSIGN_OR_RETURN(
+        const int m, ModalityListedOnce(config, l.modality(), field, i, given));
+    MDF_RETURN_IF_ERROR(CheckConditionLevel(
+        model, l.level(), absl::StrCat(field, "[", i, "].level")));
+    out[m] = l.level();
   }
   return out;
 }
@@ -627,26 +648,12 @@ absl::StatusOr<SampleSpec> BuildSample(const ServedModel& served,
   for (int b = 0; b < request.blocks_size(); ++b) {
     const mdf::v1::ModalityBlocks& block = request.blocks(b);
     const std::string field = absl::StrCat("blocks[", b, "]");
-    absl::StatusOr<int> m = config.ModalityIndex(block.modality());
-    if (!m.ok()) {
-      return Invalid(
-          absl::StrCat(field, ".modality"),
-          absl::StrCat("unknown modality '", block.modality(),
-                       "' (modalities: ", ModalityList(config), ")"));
-    }
-    if (given[*m] >= 0) {
-      return Invalid(
-          absl::StrCat(field, ".modality"),
-          absl::StrCat("'", block.modality(), "' already given in blocks[",
-                       given[*m], "]"));
-    }
-    given[*m] = b;
-    const int K = model.schedule().num_train_steps();
-    if (block.condition_level() < 0 || block.condition_level() >= K) {
-      return Invalid(absl::StrCat(field, ".condition_level"),
-                     absl::StrCat("must be in [0, ", K - 1, "], got ",
-                                  block.condition_level()));
-    }
+    MDF_ASSIGN_OR_RETURN(
+        const int m,
+        ModalityListedOnce(config, block.modality(), "blocks", b, given));
+    MDF_RETURN_IF_ERROR(
+        CheckConditionLevel(model, block.condition_level(),
+                            absl::StrCat(field, ".condition_level")));
     if (block.condition_level() > 0 && w.spec.condition_levels.empty()) {
       w.spec.condition_levels.assign(static_cast<size_t>(t_count) * w.M, 0);
     }
@@ -659,22 +666,22 @@ absl::StatusOr<SampleSpec> BuildSample(const ServedModel& served,
       const std::string role_field = absl::StrCat(field, ".roles[", t, "]");
       switch (block.roles(t)) {
         case mdf::v1::CELL_ROLE_CONDITION:
-          if (!frames[t].observed(*m)) {
+          if (!frames[t].observed(m)) {
             return Invalid(
                 role_field,
                 absl::StrCat("condition cell needs frames[", t, "].",
                              block.modality(), ", which is not set"));
           }
-          w.Condition(t, *m, frames[t].features[*m]);
+          w.Condition(t, m, frames[t].features[m]);
           if (block.condition_level() > 0) {
-            w.spec.condition_levels[t * w.M + *m] = block.condition_level();
+            w.spec.condition_levels[t * w.M + m] = block.condition_level();
           }
           break;
         case mdf::v1::CELL_ROLE_TARGET:
-          w.SetRole(t, *m, CellRole::kTarget);
+          w.SetRole(t, m, CellRole::kTarget);
           break;
         case mdf::v1::CELL_ROLE_DISCARD:
-          w.SetRole(t, *m, CellRole::kDiscard);
+          w.SetRole(t, m, CellRole::kDiscard);
           break;
         default:
           return Invalid(role_field,

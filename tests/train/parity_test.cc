@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "common/status_macros.h"
 #include "common/status_matchers.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
@@ -191,6 +192,19 @@ TEST_F(ParityTest, MdfEpsMatchesForMixedLevelsAndWindowLengths) {
   }
 }
 
+// Runs one denoising step of `job` through the Eigen engine.
+absl::Status OneEngineStep(const Model& model, DdimSampleJob& job) {
+  const WindowRef w = job.PendingWindows()[0];
+  std::vector<float> eps(size_t(w.num_timesteps) *
+                         model.config().feature_dim());
+  float* out[] = {eps.data()};
+  ForwardWorkspace ws;
+  MDF_RETURN_IF_ERROR(model.PredictNoise({&w, 1}, out, &ws));
+  const float* in[] = {eps.data()};
+  job.Advance(in);
+  return absl::OkStatus();
+}
+
 // A policy-like block spec: history condition, future action targets,
 // future observations discarded; fixed initial and discard noise.
 SampleSpec PolicySpec(const ModelConfig& c, int T, int steps, float eta) {
@@ -220,13 +234,7 @@ TEST_F(ParityTest, OneDdimStepMatches) {
   const SampleSpec spec = PolicySpec(config_, 5, 10, 0.0f);
   auto job = DdimSampleJob::Create(*model_, spec);
   ASSERT_THAT(job, IsOk());
-  const WindowRef w = (*job)->PendingWindows()[0];
-  std::vector<float> eps(size_t(w.num_timesteps) * D());
-  float* out[] = {eps.data()};
-  ForwardWorkspace ws;
-  ASSERT_THAT(model_->PredictNoise({&w, 1}, out, &ws), IsOk());
-  const float* in[] = {eps.data()};
-  (*job)->Advance(in);
+  ASSERT_THAT(OneEngineStep(*model_, **job), IsOk());
   const std::vector<float> eigen((*job)->result().begin(),
                                  (*job)->result().end());
   const std::vector<float> ref = ToVector(
@@ -271,16 +279,9 @@ TEST_F(ParityTest, NoisedConditionSampleMatches) {
       auto job = DdimSampleJob::Create(*model_, spec);
       ASSERT_THAT(job, IsOk());
       ForwardWorkspace ws;
-      if (max_steps < 0) {
-        ASSERT_THAT(RunJob(*model_, **job, &ws), IsOk());
-      } else {
-        const WindowRef w = (*job)->PendingWindows()[0];
-        std::vector<float> eps(size_t(w.num_timesteps) * D());
-        float* out[] = {eps.data()};
-        ASSERT_THAT(model_->PredictNoise({&w, 1}, out, &ws), IsOk());
-        const float* in[] = {eps.data()};
-        (*job)->Advance(in);
-      }
+      ASSERT_THAT(max_steps < 0 ? RunJob(*model_, **job, &ws)
+                                : OneEngineStep(*model_, **job),
+                  IsOk());
       const std::vector<float> eigen((*job)->result().begin(),
                                      (*job)->result().end());
       const std::vector<float> ref = ToVector(
