@@ -415,10 +415,6 @@ absl::StatusOr<mdf::v1::CellValue> MakeCellValue(const Model& model, int t,
   return cell;
 }
 
-}  // namespace
-
-namespace {
-
 // Index of modality `name`, listed as `list`[i] of a request, where `given`
 // (one entry per modality, -1 = not yet) records which entry named each
 // one: INVALID_ARGUMENT "<list>[i].modality" when unknown or listed twice.
