@@ -18,9 +18,10 @@ namespace {
 struct Rows {
   std::vector<std::vector<float>> latent;
   std::vector<Eigen::Vector2d> centroid;
-  std::vector<Eigen::Vector2d> hole;
-  std::vector<std::vector<float>> proprio;  // Empty rows without proprio.
-  std::vector<Eigen::Vector2d> action;      // Expert's next action, x y.
+  std::vector<Eigen::Vector2d> hole;           // Bore centre (the target).
+  std::vector<Eigen::Vector2d> wall_centroid;  // pcd_full below the top.
+  std::vector<std::vector<float>> proprio;     // Empty rows without proprio.
+  std::vector<Eigen::Vector2d> action;         // Expert's next action, x y.
 };
 
 // Mean x, y of the cloud points with z < z_max; false when there is none.
@@ -36,6 +37,48 @@ bool CentroidBelow(const float* xyz, int64_t n, float z_max,
   }
   if (count == 0) return false;
   *out = sum / static_cast<double>(count);
+  return true;
+}
+
+// The hole centre from the privileged cloud: a least-squares circle fit
+// (Kåsa: x² + y² + D x + E y + F = 0, linear in D, E, F) to the bore-wall
+// points — those with z inside the bore band and within `gate` of the
+// centre, refitted once around the first fit. The bore points lie exactly on
+// the hole's circle, so the fit is exact to float precision (a peg inside
+// the bore adds its own circle, within the 0.25 mm radial clearance of the
+// hole's centre). The walls'
+// centroid, the target before session 9, is not: pcd_full samples each
+// episode's fixture surface at random, and the mean of ~300 wall points is
+// off by ~2 mm per axis. False when fewer than 6 points pass the gate.
+bool BoreCentre(const float* xyz, int64_t n, float z_lo, float z_hi,
+                double gate, Eigen::Vector2d* out) {
+  std::vector<Eigen::Vector2d> band;
+  for (int64_t i = 0; i < n; ++i) {
+    const float z = xyz[3 * i + 2];
+    if (z > z_lo && z < z_hi) band.emplace_back(xyz[3 * i], xyz[3 * i + 1]);
+  }
+  if (band.size() < 6) return false;
+  Eigen::Vector2d centre = Eigen::Vector2d::Zero();
+  for (const Eigen::Vector2d& p : band) centre += p;
+  centre /= static_cast<double>(band.size());
+  for (int pass = 0; pass < 2; ++pass) {
+    std::vector<Eigen::Vector2d> ring;
+    for (const Eigen::Vector2d& p : band) {
+      if ((p - centre).norm() < gate) ring.push_back(p);
+    }
+    if (ring.size() < 6) return false;
+    Eigen::MatrixXd a(static_cast<Eigen::Index>(ring.size()), 3);
+    Eigen::VectorXd b(a.rows());
+    for (Eigen::Index i = 0; i < a.rows(); ++i) {
+      const Eigen::Vector2d& p = ring[static_cast<size_t>(i)];
+      a.row(i) << p.x(), p.y(), 1.0;
+      b[i] = -p.squaredNorm();
+    }
+    const Eigen::Vector3d def = a.colPivHouseholderQr().solve(b);
+    centre = Eigen::Vector2d(-0.5 * def[0], -0.5 * def[1]);
+    if (!centre.allFinite()) return false;
+  }
+  *out = centre;
   return true;
 }
 
@@ -69,9 +112,12 @@ absl::StatusOr<Rows> Collect(const Model& model, int m,
     const int64_t nf = f.shape[1];
     for (int64_t t = 0; t < e.num_samples; t += std::max(1, o.stride)) {
       const float* xyz = c.data.data() + t * n * 3;
-      Eigen::Vector2d hole, centroid;
-      if (!CentroidBelow(f.data.data() + t * nf * 3, nf,
-                         o.fixture_top_z - 0.002f, &hole)) {
+      Eigen::Vector2d hole, centroid, wall_centroid;
+      const float* full_xyz = f.data.data() + t * nf * 3;
+      if (!BoreCentre(full_xyz, nf, o.fixture_top_z - o.hole_depth + 0.001f,
+                      o.fixture_top_z - 0.002f, o.bore_gate_m, &hole) ||
+          !CentroidBelow(full_xyz, nf, o.fixture_top_z - 0.002f,
+                         &wall_centroid)) {
         continue;
       }
       if (!CentroidBelow(xyz, n, o.fixture_top_z + 0.002f, &centroid)) {
@@ -86,6 +132,7 @@ absl::StatusOr<Rows> Collect(const Model& model, int m,
       rows.latent.push_back(std::move(normalized));
       rows.centroid.push_back(centroid);
       rows.hole.push_back(hole);
+      rows.wall_centroid.push_back(wall_centroid);
       std::vector<float> proprio;
       if (const auto p = e.obs.find("proprio"); p != e.obs.end()) {
         const int64_t dim = p->second.row_size();
@@ -154,7 +201,7 @@ ProbeFit Fit(std::string target, std::string name,
 }
 
 struct Matrices {
-  Eigen::MatrixXd latent, centroid, hole, proprio, action;
+  Eigen::MatrixXd latent, centroid, hole, proprio, action, wall_centroid;
 };
 
 Matrices ToMatrices(const Rows& r) {
@@ -165,7 +212,7 @@ Matrices ToMatrices(const Rows& r) {
       r.proprio.empty() ? 0 : static_cast<Eigen::Index>(r.proprio[0].size());
   Matrices out{Eigen::MatrixXd(n, d), Eigen::MatrixXd(n, 2),
                Eigen::MatrixXd(n, 2), Eigen::MatrixXd(n, dp),
-               Eigen::MatrixXd(n, 2)};
+               Eigen::MatrixXd(n, 2), Eigen::MatrixXd(n, 2)};
   for (Eigen::Index i = 0; i < n; ++i) {
     for (Eigen::Index j = 0; j < d; ++j) out.latent(i, j) = r.latent[i][j];
     for (Eigen::Index j = 0; j < dp; ++j) {
@@ -176,6 +223,7 @@ Matrices ToMatrices(const Rows& r) {
     out.centroid.row(i) = r.centroid[i].transpose();
     out.hole.row(i) = r.hole[i].transpose();
     out.action.row(i) = r.action[i].transpose();
+    out.wall_centroid.row(i) = r.wall_centroid[i].transpose();
   }
   return out;
 }
@@ -225,6 +273,8 @@ absl::StatusOr<ProbeReport> ProbeLatent(const ProbeOptions& options) {
                             va.proprio, va.action, options.ridge));
   report.fits.push_back(Fit("action_xy", "mean", none_tr, tr.action, none_va,
                             va.action, options.ridge));
+  report.fits.push_back(Fit("hole_xy", "full_wall_centroid", tr.wall_centroid,
+                            tr.hole, va.wall_centroid, va.hole, options.ridge));
   return report;
 }
 

@@ -6,6 +6,7 @@
 
 #include <unistd.h>
 
+#include <cmath>
 #include <random>
 #include <string>
 
@@ -27,9 +28,12 @@ std::string TempPath(const std::string& name) {
   return ::testing::TempDir() + "/" + std::to_string(::getpid()) + "_" + name;
 }
 
-// L frames; frame t's fixture is a 16-point square around a random hole
-// (x, y) at z = 1 cm; pcd_partial sees a shuffled subset of it plus 4
-// "arm" points high above.
+// L frames around a random hole (x, y) per frame. pcd_partial sees 8
+// points of a square around the hole at z = 1 cm (symmetric: its centroid is
+// the hole) plus 4 "arm" points high above. pcd_full holds the bore (12
+// points on an 8 mm circle at z = 1.5 cm) and 4 wall points on one side of
+// the fixture, 4 cm out, a random side per frame: the centroid of its low
+// points is 1 cm off the hole.
 Episode FixtureEpisode(const std::string& name, int L, uint64_t seed) {
   std::mt19937_64 rng(seed);
   std::uniform_real_distribution<float> hole(-0.05f, 0.05f);
@@ -37,13 +41,22 @@ Episode FixtureEpisode(const std::string& name, int L, uint64_t seed) {
   e.name = name;
   e.num_samples = L;
   e.success = true;
-  constexpr int kFull = 16, kPartial = 12;
+  std::uniform_int_distribution<int> side(0, 3);
+  constexpr int kBore = 12, kWall = 4, kFull = kBore + kWall, kPartial = 12;
   FloatArray full{{L, kFull, 3}, {}}, partial{{L, kPartial, 3}, {}};
   for (int t = 0; t < L; ++t) {
     const float hx = 0.55f + hole(rng), hy = hole(rng);
-    for (int i = 0; i < kFull; ++i) {
-      const float dx = 0.01f * static_cast<float>(i % 4) - 0.015f;
-      const float dy = 0.01f * static_cast<float>(i / 4) - 0.015f;
+    for (int i = 0; i < kBore; ++i) {
+      const float a = 2.0f * static_cast<float>(M_PI) * static_cast<float>(i) /
+                      static_cast<float>(kBore);
+      full.data.insert(full.data.end(), {hx + 0.008f * std::cos(a),
+                                         hy + 0.008f * std::sin(a), 0.015f});
+    }
+    const int s = side(rng);
+    for (int i = 0; i < kWall; ++i) {
+      const float along = 0.02f * static_cast<float>(i) - 0.03f;
+      const float across = (s % 2 == 0) ? 0.04f : -0.04f;
+      const float dx = s < 2 ? across : along, dy = s < 2 ? along : across;
       full.data.insert(full.data.end(), {hx + dx, hy + dy, 0.01f});
     }
     // The first 8 fixture points (symmetric pairs keep the centroid on the
@@ -108,7 +121,7 @@ TEST_F(ProbeTest, CentroidOfAVisibleFixturePredictsTheHoleExactly) {
   ASSERT_THAT(report, IsOk());
   EXPECT_EQ(report->train_frames, 4 * 20);
   EXPECT_EQ(report->valid_frames, 2 * 20);
-  ASSERT_EQ(report->fits.size(), 6u);
+  ASSERT_EQ(report->fits.size(), 7u);
   EXPECT_EQ(report->fits[0].target, "hole_xy");
   EXPECT_EQ(report->fits[3].target, "action_xy");
   EXPECT_EQ(report->fits[3].features, "latent+proprio");
@@ -133,6 +146,22 @@ TEST_F(ProbeTest, CentroidOfAVisibleFixturePredictsTheHoleExactly) {
   EXPECT_LT(centroid.rmse_mm, mean.rmse_mm);
   EXPECT_TRUE(std::isfinite(latent.r2_x));
   EXPECT_TRUE(std::isfinite(latent.rmse_mm));
+}
+
+// The target is the bore's centre, not the centroid of the privileged
+// cloud's low points: the exact partial centroid above scores < 0.5 mm
+// against it, and the centroid of pcd_full's low points (1 cm off towards a
+// random side per frame) is far from it.
+TEST_F(ProbeTest, TargetIsTheBoreCentreNotTheWallCentroid) {
+  absl::StatusOr<ProbeReport> report = ProbeLatent(Options());
+  ASSERT_THAT(report, IsOk());
+  ASSERT_EQ(report->fits.size(), 7u);
+  const ProbeFit& walls = report->fits[6];
+  EXPECT_EQ(walls.target, "hole_xy");
+  EXPECT_EQ(walls.features, "full_wall_centroid");
+  EXPECT_EQ(walls.dims, 2);
+  EXPECT_GT(walls.rmse_mm, 5.0);
+  EXPECT_LT(report->fits[1].rmse_mm, 0.5);
 }
 
 TEST_F(ProbeTest, ErrorsNameTheProblem) {
