@@ -258,6 +258,13 @@ torch::Tensor ToTensor(const std::vector<float>& v,
       .clone();
 }
 
+torch::Tensor NormalizeCloud(const torch::Tensor& xyz,
+                             const ModalityConfig& mc) {
+  const torch::Tensor c = torch::tensor(
+      std::vector<float>(mc.cloud_center.begin(), mc.cloud_center.end()));
+  return (xyz - c) / mc.cloud_scale;
+}
+
 std::vector<float> ToVector(const torch::Tensor& t) {
   const torch::Tensor c =
       t.detach().to(torch::kCPU, torch::kFloat32).contiguous();

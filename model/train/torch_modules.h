@@ -155,6 +155,12 @@ torch::Tensor ToTensor(const std::vector<float>& v,
                        const std::vector<int64_t>& shape);
 std::vector<float> ToVector(const torch::Tensor& t);
 
+// A point cloud [..., 3] (base frame, m) in the encoder's input frame:
+// (xyz − cloud_center) / cloud_scale, as the Eigen engine does before its
+// encoder.
+torch::Tensor NormalizeCloud(const torch::Tensor& xyz,
+                             const ModalityConfig& mc);
+
 // ----------------------------------------------------- reference samplers
 
 // DDIM over a block spec, the same algorithm and conventions as

@@ -326,13 +326,6 @@ std::pair<std::array<float, 3>, float> CloudNormalization(
           static_cast<float>(scale)};
 }
 
-torch::Tensor NormalizeCloud(const torch::Tensor& xyz,
-                             const ModalityConfig& mc) {
-  const torch::Tensor c = torch::tensor(
-      std::vector<float>(mc.cloud_center.begin(), mc.cloud_center.end()));
-  return (xyz - c) / mc.cloud_scale;
-}
-
 // Per-dim mean/std with a floor: constant dims get std 1 (their normalized
 // value is 0 whatever the std), near-constant dims are not blown up.
 void SetStats(const torch::Tensor& values, ModalityConfig* mc) {

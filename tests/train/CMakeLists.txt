@@ -31,6 +31,9 @@ if(MDF_BUILD_TRAINING AND TARGET mdf_train)
   mdf_add_test(parity_test SOURCES parity_test.cc
     DEPS mdf::mdf_train mdf::mdf_model mdf::mdf_common_testing
     LABELS parity TIMEOUT 300)
+  mdf_add_test(shipped_parity_test SOURCES shipped_parity_test.cc
+    DEPS mdf::mdf_train mdf::mdf_model mdf::mdf_common_testing
+    LABELS parity)
 endif()
 
 if(MDF_BUILD_TRAINING AND TARGET mdf_train)

@@ -125,10 +125,7 @@ TEST_F(ParityTest, EncoderLatentMatches) {
       }
       auto eigen = model_->EncodeCloud(m, xyz, n);
       ASSERT_THAT(eigen, IsOk());
-      torch::Tensor p = ToTensor(xyz, {1, n, 3});
-      p = (p - torch::tensor(std::vector<float>(mc.cloud_center.begin(),
-                                                mc.cloud_center.end()))) /
-          mc.cloud_scale;
+      const torch::Tensor p = NormalizeCloud(ToTensor(xyz, {1, n, 3}), mc);
       const std::vector<float> ref =
           ToVector(net_->cloud(mc.name)->encoder(p)[0]);
       EXPECT_LE(MaxAbsDiff(*eigen, ref), kTol) << mc.name << " N=" << n;

@@ -1,0 +1,75 @@
+#!/usr/bin/env python3
+"""Where the peg lands and how close the search gets, from mdf_sim_client
+reports written with --trace (plain or .xz JSON).
+
+For every episode: the lateral error (peg axis to hole axis, mm) at the first
+step whose depth is above -1.5 mm (first contact with the plate), the
+smallest lateral error while in contact, and the outcome. Prints the landing
+errors of successes and failures side by side, so a run shows whether its
+failures land further off (localization) or land as close and do not drop
+in (search).
+
+  scripts/landing_table.py results/diagnosis/session9/v5_trace_seeds1000.json.xz
+"""
+import json
+import lzma
+import statistics
+import sys
+
+CONTACT_DEPTH_M = -0.0015
+
+
+def load(path):
+    opener = lzma.open if path.endswith(".xz") else open
+    with opener(path, "rt") as f:
+        return json.load(f)
+
+
+def episode_row(e):
+    trace = e.get("trace") or []
+    if not trace:
+        raise SystemExit(f"seed {e['seed']}: no trace (run the client with --trace)")
+    contact = [t for t in trace if t["depth_m"] > CONTACT_DEPTH_M]
+    if not contact:
+        return {"seed": e["seed"], "success": e["success"], "landing_mm": None,
+                "closest_mm": None, "contact_step": None}
+    return {"seed": e["seed"], "success": e["success"],
+            "landing_mm": 1e3 * contact[0]["lateral_error_m"],
+            "closest_mm": 1e3 * min(t["lateral_error_m"] for t in contact),
+            "contact_step": contact[0]["step"]}
+
+
+def describe(rows, label):
+    landed = sorted(r["landing_mm"] for r in rows if r["landing_mm"] is not None)
+    if not rows:
+        print(f"{label}: 0 episodes")
+        return
+    if not landed:
+        print(f"{label}: {len(rows)} episodes, none reached the plate")
+        return
+    over2 = sum(1 for v in landed if v > 2.0)
+    print(f"{label}: {len(rows)} episodes, landing lateral error median "
+          f"{statistics.median(landed):.2f} mm, > 2 mm in {over2}; "
+          f"values {', '.join(f'{v:.1f}' for v in landed)}")
+
+
+def main(paths):
+    if not paths:
+        raise SystemExit(__doc__)
+    rows = []
+    for p in paths:
+        rows += [episode_row(e) for e in load(p)["episodes"]]
+    describe([r for r in rows if r["success"]], "success")
+    failed = [r for r in rows if not r["success"]]
+    describe(failed, "failure")
+    print("failures: seed, first-contact step, landing mm, closest in contact mm")
+    for r in failed:
+        if r["landing_mm"] is None:
+            print(f"  {r['seed']}  never reached the plate")
+        else:
+            print(f"  {r['seed']}  step {r['contact_step']:3d}  "
+                  f"{r['landing_mm']:.2f}  {r['closest_mm']:.2f}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
