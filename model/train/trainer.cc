@@ -1056,6 +1056,14 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   }
   spdlog::info("mdf: wrote {} ({} steps, train loss {:.4f}, valid {:.4f})",
                o.out_path, report.steps, report.train_loss, report.valid_loss);
+  if (config.transformer.d_model < config.feature_dim()) {
+    // Again at the end: the warning at the start scrolls away under a
+    // long progress log (session 9 lost a 30-minute run to it).
+    spdlog::warn(
+        "mdf: {} has d_model {} < {} token feature dims: some modalities "
+        "cannot be denoised (widen --d_model or shrink --latent_dim)",
+        o.out_path, config.transformer.d_model, config.feature_dim());
+  }
   return report;
 }
 
