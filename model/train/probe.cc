@@ -46,10 +46,10 @@ bool CentroidBelow(const float* xyz, int64_t n, float z_max,
 // centre, refitted once around the first fit. The bore points lie exactly on
 // the hole's circle, so the fit is exact to float precision (a peg inside
 // the bore adds its own circle, within the 0.25 mm radial clearance of the
-// hole's centre). The walls'
-// centroid, the target before session 9, is not: pcd_full samples each
-// episode's fixture surface at random, and the mean of ~300 wall points is
-// off by ~2 mm per axis. False when fewer than 6 points pass the gate.
+// hole's centre). The walls' centroid, the target before session 9, is not:
+// pcd_full samples each episode's fixture surface at random, and the mean
+// of ~300 wall points is off by ~2 mm per axis. False when fewer than 6
+// points pass the gate.
 bool BoreCentre(const float* xyz, int64_t n, float z_lo, float z_hi,
                 double gate, Eigen::Vector2d* out) {
   std::vector<Eigen::Vector2d> band;

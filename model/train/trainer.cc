@@ -326,6 +326,22 @@ std::pair<std::array<float, 3>, float> CloudNormalization(
           static_cast<float>(scale)};
 }
 
+// A token carries all D feature dims; a narrower residual stream cannot pass
+// them through, and the widest modalities (the cloud latents) are the ones
+// dropped (RESULTS.md "Why the transformer ignored the clouds"). A warning,
+// not an error: peg_insert/1 is d_model 128 < 157 and works. `model_path`
+// names the written file, or is empty before training.
+void WarnIfTokensWiderThanModel(const ModelConfig& config,
+                                const std::string& model_path) {
+  if (config.transformer.d_model >= config.feature_dim()) return;
+  spdlog::warn(
+      "mdf: {}d_model {} is narrower than the {} feature dims of a token; "
+      "the model will not be able to denoise every modality (widen "
+      "--d_model or shrink --latent_dim)",
+      model_path.empty() ? "" : model_path + ": ", config.transformer.d_model,
+      config.feature_dim());
+}
+
 // Per-dim mean/std with a floor: constant dims get std 1 (their normalized
 // value is 0 whatever the std), near-constant dims are not blown up.
 void SetStats(const torch::Tensor& values, ModalityConfig* mc) {
@@ -789,15 +805,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
                      o.policy_noise_max_level));
   }
   const int M = config.num_modalities(), D = config.feature_dim();
-  if (config.transformer.d_model < D) {
-    // A token carries all D feature dims; a narrower residual stream cannot
-    // pass them through, and the widest modalities (the cloud latents) are
-    // the ones dropped (RESULTS.md "Why the transformer ignored the clouds").
-    spdlog::warn(
-        "mdf: d_model {} is narrower than the {} feature dims of a token; "
-        "the model will not be able to denoise every modality",
-        config.transformer.d_model, D);
-  }
+  WarnIfTokensWiderThanModel(config, "");
   const int K = config.schedule.num_train_steps;
   const int T = config.transformer.t_max;
   MDF_ASSIGN_OR_RETURN(
@@ -1056,14 +1064,9 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   }
   spdlog::info("mdf: wrote {} ({} steps, train loss {:.4f}, valid {:.4f})",
                o.out_path, report.steps, report.train_loss, report.valid_loss);
-  if (config.transformer.d_model < config.feature_dim()) {
-    // Again at the end: the warning at the start scrolls away under a
-    // long progress log (session 9 lost a 30-minute run to it).
-    spdlog::warn(
-        "mdf: {} has d_model {} < {} token feature dims: some modalities "
-        "cannot be denoised (widen --d_model or shrink --latent_dim)",
-        o.out_path, config.transformer.d_model, config.feature_dim());
-  }
+  // Again at the end: the warning at the start scrolls away under a long
+  // progress log (session 9 lost a 30-minute run to it).
+  WarnIfTokensWiderThanModel(config, o.out_path);
   return report;
 }
 
