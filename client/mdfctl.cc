@@ -47,6 +47,8 @@ ABSL_FLAG(int, steps, 0, "DDIM steps (0 = model default)");
 ABSL_FLAG(std::optional<double>, eta, std::nullopt,
           "DDIM eta in [0, 1]; unset = the model's default (mdfctl info)");
 ABSL_FLAG(int64_t, seed, 1, "noise seed (-1 = server-chosen)");
+ABSL_FLAG(int, num_samples, 0,
+          "consensus sampling: average this many samples (0/1 = one; <= 64)");
 ABSL_FLAG(std::string, mode, "policy", "sample-actions: policy|world_action");
 ABSL_FLAG(bool, state_estimate, false,
           "sample-actions: also return the history's pcd_full estimate");
@@ -103,6 +105,7 @@ void FillSampling(mdf::v1::SamplingOptions* s) {
     s->set_eta(static_cast<float>(*eta));
   }
   if (absl::GetFlag(FLAGS_seed) >= 0) s->set_seed(absl::GetFlag(FLAGS_seed));
+  s->set_num_samples(absl::GetFlag(FLAGS_num_samples));
 }
 
 template <typename Field>

@@ -76,6 +76,11 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
       if (!std::isfinite(x)) return Invalid(field, "has a non-finite value");
     }
   }
+  if (spec.num_samples < 1 || spec.num_samples > kMaxNumSamples) {
+    return Invalid("num_samples",
+                   absl::StrCat("must be in [1, ", kMaxNumSamples, "], got ",
+                                spec.num_samples));
+  }
   std::unique_ptr<DdimSampleJob> job(new DdimSampleJob());
   job->T_ = T;
   job->D_ = D;
@@ -86,51 +91,67 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
     job->offsets_.push_back(c.feature_offset(m));
     job->dims_.push_back(c.modalities[m].feature_dim);
   }
-  job->target_dim_.assign(td, 0);
-  job->x_.resize(td);
-  job->rng_ = NormalRng(spec.seed);
-  std::vector<float> init(td), discard(td), cond_noise;
-  job->rng_.Fill(init);
-  job->rng_.Fill(discard);
-  if (any_noised_condition) {
-    cond_noise.resize(td);
-    job->rng_.Fill(cond_noise);
-    if (!spec.condition_noise.empty()) cond_noise = spec.condition_noise;
-  }
-  if (!spec.initial_noise.empty()) init = spec.initial_noise;
-  if (!spec.discard_noise.empty()) discard = spec.discard_noise;
   job->condition_levels_ = spec.condition_levels.empty()
                                ? std::vector<int32_t>(size_t(T) * M, 0)
                                : std::move(spec.condition_levels);
+  job->target_dim_.assign(td, 0);
   for (int t = 0; t < T; ++t) {
     for (int m = 0; m < M; ++m) {
       const CellRole role = spec.roles[t * M + m];
       for (int j = 0; j < job->dims_[m]; ++j) {
         const size_t i = size_t(t) * D + job->offsets_[m] + j;
-        switch (role) {
-          case CellRole::kCondition:
-            if (!std::isfinite(spec.values[i])) {
-              return Invalid(absl::StrCat("values[", i, "]"),
-                             absl::StrCat("condition cell (t=", t,
-                                          ", m=", c.modalities[m].name,
-                                          ") is not finite"));
-            }
-            job->x_[i] = spec.values[i];
-            if (const int32_t k = job->condition_levels_[t * M + m]; k > 0) {
-              const double ab = model.schedule().alpha_bar(k);
-              job->noised_clean_.emplace_back(i, spec.values[i]);
-              job->x_[i] =
-                  static_cast<float>(std::sqrt(ab) * spec.values[i] +
-                                     std::sqrt(1 - ab) * cond_noise[i]);
-            }
-            break;
-          case CellRole::kTarget:
-            job->x_[i] = init[i];
-            job->target_dim_[i] = 1;
-            break;
-          case CellRole::kDiscard:
-            job->x_[i] = discard[i];
-            break;
+        if (role == CellRole::kTarget) job->target_dim_[i] = 1;
+        if (role != CellRole::kCondition) continue;
+        if (!std::isfinite(spec.values[i])) {
+          return Invalid(absl::StrCat("values[", i, "]"),
+                         absl::StrCat("condition cell (t=", t, ", m=",
+                                      c.modalities[m].name, ") is not finite"));
+        }
+        if (job->condition_levels_[t * M + m] > 0) {
+          job->noised_clean_.emplace_back(i, spec.values[i]);
+        }
+      }
+    }
+  }
+  constexpr uint64_t kChainSeedStep = 0x9E3779B97F4A7C15ull;
+  job->chains_.resize(spec.num_samples);
+  std::vector<float> init(td), discard(td), cond_noise;
+  for (int n = 0; n < spec.num_samples; ++n) {
+    Chain& chain = job->chains_[n];
+    chain.rng = NormalRng(spec.seed + uint64_t(n) * kChainSeedStep);
+    chain.rng.Fill(init);
+    chain.rng.Fill(discard);
+    if (any_noised_condition) {
+      cond_noise.resize(td);
+      chain.rng.Fill(cond_noise);
+      if (n == 0 && !spec.condition_noise.empty()) {
+        cond_noise = spec.condition_noise;
+      }
+    }
+    if (n == 0 && !spec.initial_noise.empty()) init = spec.initial_noise;
+    if (n == 0 && !spec.discard_noise.empty()) discard = spec.discard_noise;
+    chain.x.resize(td);
+    for (int t = 0; t < T; ++t) {
+      for (int m = 0; m < M; ++m) {
+        const CellRole role = spec.roles[t * M + m];
+        const int32_t k = job->condition_levels_[t * M + m];
+        const double ab = k > 0 ? model.schedule().alpha_bar(k) : 1.0;
+        for (int j = 0; j < job->dims_[m]; ++j) {
+          const size_t i = size_t(t) * D + job->offsets_[m] + j;
+          switch (role) {
+            case CellRole::kCondition:
+              chain.x[i] =
+                  k > 0 ? static_cast<float>(std::sqrt(ab) * spec.values[i] +
+                                             std::sqrt(1 - ab) * cond_noise[i])
+                        : spec.values[i];
+              break;
+            case CellRole::kTarget:
+              chain.x[i] = init[i];
+              break;
+            case CellRole::kDiscard:
+              chain.x[i] = discard[i];
+              break;
+          }
         }
       }
     }
@@ -143,7 +164,9 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
   }
   job->levels_.resize(size_t(T) * M);
   job->z_.resize(td);
-  job->window_ = WindowRef{T, job->x_.data(), job->levels_.data()};
+  for (const Chain& chain : job->chains_) {
+    job->windows_.push_back(WindowRef{T, chain.x.data(), job->levels_.data()});
+  }
   job->SetLevels();
   return job;
 }
@@ -166,11 +189,15 @@ void DdimSampleJob::SetLevels() {
 }
 
 std::span<const WindowRef> DdimSampleJob::PendingWindows() const {
-  return {&window_, 1};
+  return windows_;
+}
+
+std::span<const float> DdimSampleJob::result() const {
+  if (done() && chains_.size() > 1) return mean_;
+  return chains_[0].x;
 }
 
 void DdimSampleJob::Advance(std::span<const float* const> eps) {
-  const float* e = eps[0];
   const double ab = alpha_bar_[step_];
   const double ab_prev = step_ + 1 < num_steps() ? alpha_bar_[step_ + 1] : 1.0;
   const double sigma =
@@ -178,17 +205,34 @@ void DdimSampleJob::Advance(std::span<const float* const> eps) {
   const double c_eps = std::sqrt(std::max(0.0, 1 - ab_prev - sigma * sigma));
   const double sqrt_ab = std::sqrt(ab), sqrt_1mab = std::sqrt(1 - ab);
   const double sqrt_ab_prev = std::sqrt(ab_prev);
-  if (eta_ > 0) rng_.Fill(z_);
-  for (size_t i = 0; i < x_.size(); ++i) {
-    if (!target_dim_[i]) continue;  // Condition/discard: never touched.
-    const double x0 = (x_[i] - sqrt_1mab * e[i]) / sqrt_ab;
-    double v = sqrt_ab_prev * x0 + c_eps * e[i];
-    if (eta_ > 0) v += sigma * z_[i];
-    x_[i] = static_cast<float>(v);
+  for (size_t n = 0; n < chains_.size(); ++n) {
+    const float* e = eps[n];
+    std::vector<float>& x = chains_[n].x;
+    if (eta_ > 0) chains_[n].rng.Fill(z_);
+    for (size_t i = 0; i < x.size(); ++i) {
+      if (!target_dim_[i]) continue;  // Condition/discard: never touched.
+      const double x0 = (x[i] - sqrt_1mab * e[i]) / sqrt_ab;
+      double v = sqrt_ab_prev * x0 + c_eps * e[i];
+      if (eta_ > 0) v += sigma * z_[i];
+      x[i] = static_cast<float>(v);
+    }
   }
   ++step_;
   if (done()) {
-    for (const auto& [i, clean] : noised_clean_) x_[i] = clean;
+    for (Chain& chain : chains_) {
+      for (const auto& [i, clean] : noised_clean_) chain.x[i] = clean;
+    }
+    if (chains_.size() > 1) {
+      // Targets: the chains' mean; everything else as in chain 0.
+      mean_ = chains_[0].x;
+      const double inv_n = 1.0 / static_cast<double>(chains_.size());
+      for (size_t i = 0; i < mean_.size(); ++i) {
+        if (!target_dim_[i]) continue;
+        double sum = 0.0;
+        for (const Chain& chain : chains_) sum += chain.x[i];
+        mean_[i] = static_cast<float>(sum * inv_n);
+      }
+    }
   }
   SetLevels();
 }

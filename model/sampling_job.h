@@ -16,6 +16,16 @@
 //              x' = √ᾱ_prev x̂⁰ + √(1-ᾱ_prev-σ²) ε̂ + σ z,  ᾱ_prev = 1 at i=0.
 // One window per step; S forward passes in all.
 //
+// Consensus sampling (SampleSpec::num_samples = N > 1): N independent chains
+// over the same spec, N windows per forward pass (the scheduler batches
+// them), and the result's target cells are the element-wise mean of the N
+// final samples — an estimate of the model's conditional mean with 1/N of
+// one sample's variance. A policy whose demonstrations carry per-episode
+// noise (the expert's perturbed hole estimate) otherwise reproduces that
+// noise in every chunk. Chain 0 uses `seed` and is bit-identical to the
+// N = 1 job; chain j > 0 uses seed + j·0x9E3779B97F4A7C15 (mod 2⁶⁴) and draws
+// its blocks in the same order. The parity hooks apply to chain 0 only.
+//
 // Noise (NormalRng, model/normal_rng.h, seeded with spec.seed), drawn in this
 // order: a [T, D] block for target initialisation (only target dims used),
 // a [T, D] block for discard cells (only discard dims used), then — only if
@@ -61,13 +71,18 @@ struct SampleSpec {
   std::vector<int32_t> condition_levels;
   // Optional [T, D] parity hook for the noised condition cells' ε.
   std::vector<float> condition_noise;
+  // Chains averaged into the result, 1..kMaxNumSamples (see header comment).
+  int num_samples = 1;
 };
+
+inline constexpr int kMaxNumSamples = 64;
 
 class DdimSampleJob : public EngineJob {
  public:
   // Validates spec against model.config(): INVALID_ARGUMENT naming the field
   // ("num_timesteps", "values", "roles", "steps", "eta", "initial_noise",
-  // "discard_noise", "condition_levels", "condition_noise"), including
+  // "discard_noise", "condition_levels", "condition_noise", "num_samples"),
+  // including
   // non-finite condition values. The job copies
   // what it needs from `model`; drive it only with a model of the same
   // config (the server keeps the shared_ptr alongside the job).
@@ -81,11 +96,12 @@ class DdimSampleJob : public EngineJob {
 
   int num_steps() const { return static_cast<int>(timesteps_.size()); }
   // [T, D] normalized features. Final once done() (condition cells hold
-  // their given clean values, noised ones too); before that, the current
-  // iterate (targets at level τ of the next step, noised condition cells
-  // at their level).
-  std::span<const float> result() const { return x_; }
+  // their given clean values, noised ones too; targets the mean over the
+  // chains); before that, chain 0's current iterate (targets at level τ of
+  // the next step, noised condition cells at their level).
+  std::span<const float> result() const;
   int num_timesteps() const { return T_; }
+  int num_samples() const { return static_cast<int>(chains_.size()); }
 
  private:
   DdimSampleJob() = default;
@@ -102,12 +118,16 @@ class DdimSampleJob : public EngineJob {
   std::vector<uint8_t> target_dim_;  // [T, D]: 1 where the dim is a target.
   std::vector<int> timesteps_;       // Visiting order τ_{S-1} … τ_0.
   std::vector<double> alpha_bar_;    // ᾱ at timesteps_[i].
-  std::vector<float> x_;             // [T, D] current window.
-  std::vector<int32_t> levels_;      // [T, M].
-  std::vector<float> z_;             // [T, D] η noise scratch.
-  WindowRef window_;
+  struct Chain {
+    std::vector<float> x;  // [T, D] current window.
+    NormalRng rng{0};
+  };
+  std::vector<Chain> chains_;       // >= 1.
+  std::vector<float> mean_;         // [T, D], set once done() if N > 1.
+  std::vector<int32_t> levels_;     // [T, M], shared by every chain.
+  std::vector<float> z_;            // [T, D] η noise scratch.
+  std::vector<WindowRef> windows_;  // One per chain.
   int step_ = 0;
-  NormalRng rng_{0};
 };
 
 }  // namespace mdf

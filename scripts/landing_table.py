@@ -9,6 +9,12 @@ errors of successes and failures side by side, so a run shows whether its
 failures land further off (localization) or land as close and do not drop
 in (search).
 
+Reports written since session 10 also carry each episode's hole position and
+the direction of the error; for them it also prints the mean landing offset
+along the direction from the hole towards the centre of the hole's range
+(0.55, 0) m — positive when the policy lands pulled towards the middle of its
+training distribution — and the landing error by the hole's x and y.
+
   scripts/landing_table.py results/diagnosis/session9/v5_trace_seeds1000.json.xz
 """
 import json
@@ -17,6 +23,7 @@ import statistics
 import sys
 
 CONTACT_DEPTH_M = -0.0015
+HOLE_RANGE_CENTRE_XY_M = (0.55, 0.0)  # CellConfig::hole_center_xy
 
 
 def load(path):
@@ -33,10 +40,19 @@ def episode_row(e):
     if not contact:
         return {"seed": e["seed"], "success": e["success"], "landing_mm": None,
                 "closest_mm": None, "contact_step": None}
-    return {"seed": e["seed"], "success": e["success"],
-            "landing_mm": 1e3 * contact[0]["lateral_error_m"],
-            "closest_mm": 1e3 * min(t["lateral_error_m"] for t in contact),
-            "contact_step": contact[0]["step"]}
+    row = {"seed": e["seed"], "success": e["success"],
+           "landing_mm": 1e3 * contact[0]["lateral_error_m"],
+           "closest_mm": 1e3 * min(t["lateral_error_m"] for t in contact),
+           "contact_step": contact[0]["step"]}
+    if "hole_xy_m" in e and "tip_minus_hole_xy_m" in contact[0]:
+        hx, hy = e["hole_xy_m"]
+        ox, oy = contact[0]["tip_minus_hole_xy_m"]
+        cx, cy = HOLE_RANGE_CENTRE_XY_M[0] - hx, HOLE_RANGE_CENTRE_XY_M[1] - hy
+        norm = (cx * cx + cy * cy) ** 0.5
+        row["hole_xy_m"] = (hx, hy)
+        row["towards_centre_mm"] = (
+            1e3 * (ox * cx + oy * cy) / norm if norm > 1e-9 else 0.0)
+    return row
 
 
 def describe(rows, label):
@@ -62,6 +78,26 @@ def main(paths):
     describe([r for r in rows if r["success"]], "success")
     failed = [r for r in rows if not r["success"]]
     describe(failed, "failure")
+    directed = [r for r in rows if "towards_centre_mm" in r]
+    if directed:
+        print("landing offset towards the centre of the hole's range: mean "
+              f"{statistics.mean(r['towards_centre_mm'] for r in directed):+.2f}"
+              f" mm over {len(directed)} episodes")
+        for axis, name in ((0, "x"), (1, "y")):
+            lo = min(r["hole_xy_m"][axis] for r in directed)
+            hi = max(r["hole_xy_m"][axis] for r in directed)
+            edges = [lo + (hi - lo) * k / 4 for k in range(5)]
+            cells = []
+            for k in range(4):
+                b = [r for r in directed
+                     if edges[k] <= r["hole_xy_m"][axis] <= edges[k + 1]
+                     and (k == 3 or r["hole_xy_m"][axis] < edges[k + 1])]
+                if b:
+                    cells.append(
+                        f"{edges[k]:+.3f}..{edges[k + 1]:+.3f} m: "
+                        f"{statistics.median(r['landing_mm'] for r in b):.2f} mm "
+                        f"({sum(r['success'] for r in b)}/{len(b)} ok)")
+            print(f"  by hole {name}: " + "; ".join(cells))
     print("failures: seed, first-contact step, landing mm, closest in contact mm")
     for r in failed:
         if r["landing_mm"] is None:

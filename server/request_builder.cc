@@ -285,6 +285,13 @@ absl::StatusOr<ResolvedSampling> ResolveSampling(
   r.eta = options.has_eta() ? options.eta()
                             : static_cast<float>(config.default_eta);
   r.seed = options.has_seed() ? options.seed() : ServerChosenSeed();
+  if (options.num_samples() < 0 || options.num_samples() > kMaxNumSamples) {
+    return Invalid(
+        absl::StrCat(field, ".num_samples"),
+        absl::StrCat("must be in [0, ", kMaxNumSamples,
+                     "] (0 = one sample), got ", options.num_samples()));
+  }
+  r.num_samples = std::max(1, options.num_samples());
   return r;
 }
 
@@ -326,6 +333,7 @@ struct Window {
     spec.steps = s.steps;
     spec.eta = s.eta;
     spec.seed = s.seed;
+    spec.num_samples = s.num_samples;
   }
 
   const ModelConfig& config;

@@ -83,6 +83,7 @@ struct ResolvedSampling {
   int steps = 0;
   float eta = 0.0f;
   uint64_t seed = 0;
+  int num_samples = 1;  // >= 1.
 };
 absl::StatusOr<ResolvedSampling> ResolveSampling(
     const Model& model, const mdf::v1::SamplingOptions& options,

@@ -230,12 +230,14 @@ mdf::v1::Frame ForServer(mdf::v1::Frame frame,
 void RecordStep(const Cell& cell, const Vector6d& action, bool trace,
                 EpisodeResult& result) {
   const PrivilegedState p = cell.privileged();
+  result.hole_xy_m = p.hole_frame.translation().head<2>();
   result.final_lateral_error_m = p.lateral_error;
   result.final_depth_m = p.depth;
   result.max_depth_m = std::max(result.max_depth_m, p.depth);
   if (trace) {
     result.trace.push_back(
-        {cell.step_count(), p.lateral_error, p.depth, action});
+        {cell.step_count(), p.lateral_error, p.depth, action,
+         (p.peg_tip.translation() - p.hole_frame.translation()).head<2>()});
   }
 }
 }  // namespace
@@ -706,6 +708,8 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
       trace.push_back({{"step", t.step},
                        {"lateral_error_m", t.lateral_error_m},
                        {"depth_m", t.depth_m},
+                       {"tip_minus_hole_xy_m",
+                        {t.tip_minus_hole_xy_m.x(), t.tip_minus_hole_xy_m.y()}},
                        {"action", std::vector<double>(t.action.data(),
                                                       t.action.data() + 6)}});
     }
@@ -720,6 +724,7 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
          {"latency_p50_s", Percentile(r.chunk_latency_s, 0.5)},
          {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
          {"chunk_latency_s", r.chunk_latency_s},
+         {"hole_xy_m", {r.hole_xy_m.x(), r.hole_xy_m.y()}},
          {"final_lateral_error_m", r.final_lateral_error_m},
          {"final_depth_m", r.final_depth_m},
          {"max_depth_m", r.max_depth_m},

@@ -148,6 +148,9 @@ struct StepTrace {
   double lateral_error_m = 0.0;        // peg tip to hole axis
   double depth_m = 0.0;                // tip below the entrance, < 0 above
   Vector6d action = Vector6d::Zero();  // as executed (clipped)
+  // Peg tip minus the hole's entrance centre, base-frame x and y (m): the
+  // direction of the lateral error (the hole's axis is the base z).
+  Eigen::Vector2d tip_minus_hole_xy_m = Eigen::Vector2d::Zero();
 };
 
 struct EpisodeResult {
@@ -168,6 +171,9 @@ struct EpisodeResult {
   // ground-truth errors, always filled; per-step records if options.trace.
   double final_lateral_error_m = 0.0, final_depth_m = 0.0;
   double max_depth_m = -1.0;
+  // The hole's entrance centre, base-frame x and y (m); the episode's
+  // configuration, for studies of where in the workspace it fails.
+  Eigen::Vector2d hole_xy_m = Eigen::Vector2d::Zero();
   std::vector<StepTrace> trace;
 
   // Monitoring (empty / defaults when the session is not monitored).

@@ -170,10 +170,19 @@ absl::StatusOr<EpisodeRecord> RecordExpertEpisode(Cell& cell, uint64_t seed,
   ep.seed = seed;
   ep.num_points = cell.config().num_points;
   const size_t cloud = static_cast<size_t>(ep.num_points) * 3;
+  std::mt19937_64 dart_rng(seed ^ 0xda27da27da27da27ull);
+  std::normal_distribution<double> dart(0.0, 1.0);
   while (!cell.done()) {
     MDF_ASSIGN_OR_RETURN(Observation obs, cell.Observe());
+    const Expert::Phase phase = expert.phase();  // The one Act() acts in.
     const Vector6d action = expert.Act(cell);
-    MDF_RETURN_IF_ERROR(cell.Step(action));
+    Vector6d executed = action;
+    if (cfg.dart_noise_std > 0 && (phase == Expert::Phase::kApproach ||
+                                   phase == Expert::Phase::kDescend)) {
+      executed.x() += cfg.dart_noise_std * dart(dart_rng);
+      executed.y() += cfg.dart_noise_std * dart(dart_rng);
+    }
+    MDF_RETURN_IF_ERROR(cell.Step(executed));
     ep.pcd_partial.insert(ep.pcd_partial.end(), obs.pcd_partial.data(),
                           obs.pcd_partial.data() + cloud);
     ep.pcd_full.insert(ep.pcd_full.end(), obs.pcd_full.data(),
@@ -182,9 +191,16 @@ absl::StatusOr<EpisodeRecord> RecordExpertEpisode(Cell& cell, uint64_t seed,
     for (int i = 0; i < kProprioDim; ++i) {
       ep.proprio.push_back(float(obs.proprio[i]));
     }
-    // Record the action as executed (after clipping).
-    for (int i = 0; i < 6; ++i)
-      ep.actions.push_back(float(cell.last_action()[i]));
+    // Record the expert's action, clipped as executed (without DART noise
+    // it is the executed one).
+    for (int i = 0; i < 3; ++i) {
+      ep.actions.push_back(float(std::clamp(action[i], -cell.config().max_dpos,
+                                            cell.config().max_dpos)));
+    }
+    for (int i = 3; i < 6; ++i) {
+      ep.actions.push_back(float(std::clamp(action[i], -cell.config().max_drot,
+                                            cell.config().max_drot)));
+    }
     ep.rewards.push_back(float(cell.reward()));
     ep.dones.push_back(cell.done() ? 1 : 0);
     ++ep.length;

@@ -47,7 +47,10 @@ struct EpisodeRecord {
   std::vector<uint8_t> dones;      // L
 };
 
-// Runs the scripted expert for one episode on `cell` and records it.
+// Runs the scripted expert for one episode on `cell` and records it. The
+// recorded action is the expert's, clipped as Cell::Step clips it; with
+// expert.dart_noise_std > 0 the executed one has lateral noise added before
+// contact (ExpertConfig), drawn from a stream seeded by `seed`.
 absl::StatusOr<EpisodeRecord> RecordExpertEpisode(
     Cell& cell, uint64_t seed, const ExpertConfig& expert = {});
 

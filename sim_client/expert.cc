@@ -16,7 +16,8 @@ nlohmann::json ToJson(const ExpertConfig& c) {
           {"spiral_pitch", c.spiral_pitch},
           {"spiral_step", c.spiral_step},
           {"search_gain", c.search_gain},
-          {"spiral_max_radius", c.spiral_max_radius}};
+          {"spiral_max_radius", c.spiral_max_radius},
+          {"dart_noise_std", c.dart_noise_std}};
 }
 
 void Expert::Reset(const Cell& cell, uint64_t seed) {

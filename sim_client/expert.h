@@ -35,6 +35,14 @@ struct ExpertConfig {
   double spiral_step = 0.0008;       // arc length per policy step (m)
   double search_gain = 3.0;          // lateral over-drive during the search
   double spiral_max_radius = 0.004;  // m; the spiral starts over beyond it
+  // DART (Laskey et al., "DART: Noise Injection for Robust Imitation
+  // Learning", CoRL 2017): std (m, per base x and y) of Gaussian noise added
+  // to the *executed* lateral action while approaching and descending, so
+  // the demonstrations visit states off the expert's path (the peg 1–2 mm off
+  // the hole just above the plate, where a learned policy lands) and record
+  // there the expert's own correction. 0 = off. Used by
+  // RecordExpertEpisode, which records the noise-free action.
+  double dart_noise_std = 0.0;
 };
 
 // Recorded with datasets (env "expert"), so a model's provenance says which

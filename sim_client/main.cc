@@ -38,6 +38,11 @@ ABSL_FLAG(std::string, out, "", "output file (collect) or directory (render)");
 ABSL_FLAG(bool, keep_failures, false, "also store failed episodes");
 ABSL_FLAG(uint64_t, seed, 0, "first episode seed (episode i uses seed + i)");
 ABSL_FLAG(double, clearance, 0.0005, "diametral hole clearance (m)");
+ABSL_FLAG(double, hole_xy_range_m, mdf::sim::CellConfig().hole_xy_range,
+          "hole centre drawn uniform in +-this per axis around the cell's "
+          "centre (m); demonstrations over a wider range than the evaluation "
+          "cell's default keep its edge configurations inside the training "
+          "distribution");
 ABSL_FLAG(double, valid_fraction, 0.1, "share of demos in /mask/valid");
 ABSL_FLAG(double, expert_hole_noise_mm, 0.6,
           "collect: std of the expert's hole-position estimate error per axis "
@@ -46,6 +51,10 @@ ABSL_FLAG(double, expert_hole_noise_mm, 0.6,
 ABSL_FLAG(double, expert_spiral_max_radius_mm, 4.0,
           "collect: the expert's spiral search starts over beyond this radius "
           "around its estimate (mm)");
+ABSL_FLAG(double, dart_noise_mm, 0.0,
+          "collect: DART noise, std (mm) of Gaussian noise added to the "
+          "executed lateral action before contact; the expert's own action is "
+          "recorded (ExpertConfig::dart_noise_std). 0 = off");
 ABSL_FLAG(bool, episode, false, "render: export every step of an episode");
 ABSL_FLAG(std::string, report, "",
           "plot-scores: mdf_sim_client --monitor report (JSON)");
@@ -70,6 +79,7 @@ double Seconds(Clock::time_point a, Clock::time_point b) {
 CellConfig ConfigFromFlags() {
   CellConfig c;
   c.world.hole_clearance = absl::GetFlag(FLAGS_clearance);
+  c.hole_xy_range = absl::GetFlag(FLAGS_hole_xy_range_m);
   return c;
 }
 
@@ -96,9 +106,11 @@ absl::Status Collect() {
   expert.hole_noise_std = 1e-3 * absl::GetFlag(FLAGS_expert_hole_noise_mm);
   expert.spiral_max_radius =
       1e-3 * absl::GetFlag(FLAGS_expert_spiral_max_radius_mm);
-  if (expert.hole_noise_std < 0 || expert.spiral_max_radius <= 0) {
+  expert.dart_noise_std = 1e-3 * absl::GetFlag(FLAGS_dart_noise_mm);
+  if (expert.hole_noise_std < 0 || expert.spiral_max_radius <= 0 ||
+      expert.dart_noise_std < 0) {
     return absl::InvalidArgumentError(
-        "--expert_hole_noise_mm must be >= 0 and "
+        "--expert_hole_noise_mm and --dart_noise_mm must be >= 0 and "
         "--expert_spiral_max_radius_mm > 0");
   }
   nlohmann::json env = ToJson(config);

@@ -37,6 +37,9 @@ ABSL_FLAG(bool, reconstruction, true,
           "calls per window)");
 ABSL_FLAG(int, history, 2, "state: observed frames per estimate");
 ABSL_FLAG(int, steps, 0, "state, policy: DDIM steps (0 = model default)");
+ABSL_FLAG(int, num_samples, 0,
+          "policy: consensus sampling, the mean of this many samples per "
+          "chunk (0/1 = one)");
 ABSL_FLAG(std::optional<double>, eta, std::nullopt,
           "state, policy: DDIM eta in [0, 1] (unset = model default)");
 ABSL_FLAG(int, horizon, 8, "policy: actions per chunk");
@@ -134,6 +137,7 @@ int main(int argc, char** argv) {
     o.horizon = absl::GetFlag(FLAGS_horizon);
     o.steps = absl::GetFlag(FLAGS_steps);
     if (const auto eta = absl::GetFlag(FLAGS_eta)) o.eta = float(*eta);
+    o.num_samples = absl::GetFlag(FLAGS_num_samples);
     o.estimate_state = absl::GetFlag(FLAGS_estimate_state);
     o.max_start = absl::GetFlag(FLAGS_max_start);
     o.drop = absl::StrSplit(absl::GetFlag(FLAGS_drop), ',', absl::SkipEmpty());

@@ -37,6 +37,9 @@ ABSL_FLAG(int, history, 2, "history frames per chunk (h)");
 ABSL_FLAG(int, horizon, 8, "actions per chunk (H); h + H <= the model's t_max");
 ABSL_FLAG(int, execute, 4, "actions executed per chunk (receding horizon)");
 ABSL_FLAG(int, steps, 0, "DDIM steps; 0 = the model's default");
+ABSL_FLAG(int, num_samples, 0,
+          "consensus sampling: each chunk is the mean of this many samples "
+          "drawn in one batch (0/1 = one sample; <= 64)");
 ABSL_FLAG(std::optional<double>, eta, std::nullopt,
           "DDIM eta in [0, 1]; unset = the served model's default");
 ABSL_FLAG(std::string, mode, "policy", "policy or world_action");
@@ -55,6 +58,10 @@ ABSL_FLAG(double, pcd_translate_m, 0.0,
           "[-x, x] m per axis");
 ABSL_FLAG(double, pcd_jitter_m, 0.0, "per-point Gaussian noise std (m)");
 ABSL_FLAG(double, pcd_dropout, 0.0, "fraction of points dropped (0..1)");
+ABSL_FLAG(std::optional<double>, peg_offset_range_m, std::nullopt,
+          "peg-in-hand offset drawn uniform in +-this per tool axis (m); "
+          "unset = the cell's default (CellConfig::peg_offset_range, the "
+          "training demos' range). A study knob: 0 = the peg centred");
 ABSL_FLAG(bool, raw_clouds, false,
           "thin-client mode: send the camera's raw cloud (all ray hits, "
           "camera frame, with camera_to_base) and let the server preprocess "
@@ -147,6 +154,7 @@ int main(int argc, char** argv) {
   session.set_history(absl::GetFlag(FLAGS_history));
   session.set_horizon(absl::GetFlag(FLAGS_horizon));
   session.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
+  session.mutable_sampling()->set_num_samples(absl::GetFlag(FLAGS_num_samples));
   if (const std::optional<double> eta = absl::GetFlag(FLAGS_eta)) {
     session.mutable_sampling()->set_eta(static_cast<float>(*eta));
   }
@@ -244,16 +252,19 @@ int main(int argc, char** argv) {
       absl::GetFlag(FLAGS_detect_window_steps);
   options.monitor.record_scores = absl::GetFlag(FLAGS_record_scores);
 
+  mdf::sim::CellConfig cell_config;
+  if (const auto r = absl::GetFlag(FLAGS_peg_offset_range_m)) {
+    cell_config.peg_offset_range = *r;
+  }
   mdf::sim::ClosedLoopRunner runner(client.ok() ? client->get() : nullptr,
-                                    options);
+                                    options, cell_config);
   std::vector<mdf::sim::EpisodeResult> results;
   const int episodes = absl::GetFlag(FLAGS_episodes);
   const uint64_t seed0 = absl::GetFlag(FLAGS_seed);
   for (int i = 0; i < episodes; ++i) {
     absl::StatusOr<mdf::sim::EpisodeResult> r =
         policy == "expert"
-            ? mdf::sim::RunExpertEpisode(seed0 + i, mdf::sim::CellConfig(),
-                                         options.trace)
+            ? mdf::sim::RunExpertEpisode(seed0 + i, cell_config, options.trace)
             : runner.RunEpisode(seed0 + i);
     if (!r.ok()) {
       spdlog::error("episode seed {}: {}", seed0 + i, r.status().ToString());

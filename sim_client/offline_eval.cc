@@ -536,7 +536,6 @@ absl::StatusOr<nlohmann::json> RunPolicyEval(
         if (d == "wrench") f.clear_wrench();
         if (d == "proprio") f.clear_proprio();
         if (d == "action") f.clear_action();
-        if (d == "action") f.clear_action();
       }
     }
     mdf::v1::SampleActionsRequest req;
@@ -545,6 +544,7 @@ absl::StatusOr<nlohmann::json> RunPolicyEval(
     req.set_return_state_estimate(o.estimate_state);
     req.mutable_sampling()->set_steps(o.steps);
     if (o.eta.has_value()) req.mutable_sampling()->set_eta(*o.eta);
+    req.mutable_sampling()->set_num_samples(o.num_samples);
     req.mutable_sampling()->set_seed(o.seed + static_cast<uint64_t>(w));
     MDF_ASSIGN_OR_RETURN(const mdf::v1::SampleActionsResponse resp,
                          client.SampleActions(req));

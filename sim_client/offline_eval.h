@@ -98,6 +98,7 @@ struct PolicyEvalOptions {
   int horizon = 8;
   int steps = 0;             // DDIM steps (0 = model default)
   std::optional<float> eta;  // DDIM eta (unset = model default)
+  int num_samples = 0;       // consensus sampling (0/1 = one sample)
   bool estimate_state = true;
   uint64_t seed = 0;
   // Window starts uniform in [1, max_start] (the approach phase, where the

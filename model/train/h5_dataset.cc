@@ -15,6 +15,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "common/status_macros.h"
+#include "nlohmann/json.hpp"
 
 namespace mdf::train {
 namespace {
@@ -562,17 +563,36 @@ absl::StatusOr<DatasetEpisodes> ReadDatasetShards(
     return absl::InvalidArgumentError("no dataset file given");
   }
   const bool sharded = out.paths.size() > 1;
+  // The env without its "expert" key (the cell), and the experts by shard.
+  auto split_expert = [](const std::string& env_json) {
+    nlohmann::json env = nlohmann::json::parse(env_json, nullptr,
+                                               /*allow_exceptions=*/false);
+    nlohmann::json expert = nullptr;
+    if (env.is_object() && env.contains("expert")) {
+      expert = env["expert"];
+      env.erase("expert");
+    }
+    return std::pair{env.is_discarded() ? env_json : env.dump(), expert};
+  };
+  std::string cell_json;
+  nlohmann::json experts = nlohmann::json::array();
+  bool experts_differ = false;
   for (size_t i = 0; i < out.paths.size(); ++i) {
     MDF_ASSIGN_OR_RETURN(std::unique_ptr<H5DatasetReader> reader,
                          H5DatasetReader::Open(out.paths[i]));
+    auto [cell, expert] = split_expert(reader->env_json());
     if (i == 0) {
       out.env_json = reader->env_json();
       out.modalities_json = reader->modalities_json();
-    } else if (reader->env_json() != out.env_json) {
+      cell_json = std::move(cell);
+    } else if (cell != cell_json) {
       return absl::FailedPreconditionError(absl::StrCat(
           out.paths[i], ": its /data env attribute differs from ", out.paths[0],
           "'s; shards must come from one cell configuration"));
+    } else {
+      experts_differ |= expert != experts[0];
     }
+    experts.push_back(std::move(expert));
     for (auto [names, episodes] :
          {std::pair{&reader->train_names(), &out.train},
           std::pair{&reader->valid_names(), &out.valid}}) {
@@ -582,6 +602,12 @@ absl::StatusOr<DatasetEpisodes> ReadDatasetShards(
         episodes->push_back(std::move(e));
       }
     }
+  }
+  if (experts_differ) {
+    nlohmann::json env = nlohmann::json::parse(out.env_json);
+    env.erase("expert");
+    env["experts"] = std::move(experts);
+    out.env_json = env.dump();
   }
   return out;
 }

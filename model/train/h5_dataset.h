@@ -130,10 +130,13 @@ class H5DatasetReader {
 // Kubernetes Indexed Job deploy/k8s/jobs/collect-job.yaml). With several
 // files, episode names become "<file index>/<name>" so they stay unique.
 // Every shard must carry the same /data env attribute (same cell, rates and
-// preprocessing), else FAILED_PRECONDITION naming the shard.
+// preprocessing), else FAILED_PRECONDITION naming the shard — except its
+// "expert" key: demonstrations of differently tuned experts in one cell
+// (e.g. with and without DART noise) may be mixed, and env_json then lists
+// every shard's expert under "experts" (in shard order).
 struct DatasetEpisodes {
   std::vector<std::string> paths;
-  std::string env_json;         // of the first shard (all are equal)
+  std::string env_json;         // of the first shard (see above)
   std::string modalities_json;  // of the first shard
   std::vector<Episode> train;
   std::vector<Episode> valid;

@@ -242,6 +242,57 @@ TEST_F(DdimSampleJobTest, ConditionNoiseHookReproducesRngDraw) {
   EXPECT_EQ(Sample(from_rng), Sample(hooked));
 }
 
+TEST_F(DdimSampleJobTest, ConsensusSampleIsTheMeanOfItsChains) {
+  constexpr uint64_t kStep = 0x9E3779B97F4A7C15ull;  // Header's seed rule.
+  for (float eta : {0.0f, 1.0f}) {
+    SampleSpec spec = PolicySpec(5, 6, eta, 42);
+    spec.condition_levels.assign(size_t(5) * M_, 0);
+    spec.condition_levels[1 * M_ + 1] = 250;  // Noised context per chain too.
+    spec.num_samples = 4;
+    auto job = *DdimSampleJob::Create(*model_, spec);
+    EXPECT_EQ(job->num_samples(), 4);
+    EXPECT_EQ(job->PendingWindows().size(), 4u);  // One batch row per chain.
+    ASSERT_THAT(RunJob(*model_, *job, &ws_), IsOk());
+    const std::vector<float> mean(job->result().begin(), job->result().end());
+    std::vector<std::vector<float>> chains;
+    for (uint64_t n = 0; n < 4; ++n) {
+      SampleSpec one = spec;
+      one.num_samples = 1;
+      one.seed = 42 + n * kStep;
+      chains.push_back(Sample(one));
+    }
+    const auto target = Mask(spec, CellRole::kTarget);
+    int distinct = 0;
+    for (size_t i = 0; i < mean.size(); ++i) {
+      if (!target[i]) {
+        // Condition cells are the clean values; discards are chain 0's.
+        EXPECT_EQ(mean[i], chains[0][i]) << i;
+        continue;
+      }
+      const double expected =
+          (double(chains[0][i]) + chains[1][i] + chains[2][i] + chains[3][i]) /
+          4;
+      EXPECT_NEAR(mean[i], expected, 1e-5) << i;
+      distinct += chains[0][i] != chains[1][i];
+    }
+    EXPECT_GT(distinct, 0) << "chains must draw different noise";
+  }
+}
+
+TEST_F(DdimSampleJobTest, ConsensusHooksSetChainZeroOnly) {
+  SampleSpec spec = PolicySpec(4, 5, 0.0f, 9);
+  spec.initial_noise.assign(size_t(4) * D_, 0.5f);
+  spec.num_samples = 2;
+  auto job = *DdimSampleJob::Create(*model_, spec);
+  const auto target = Mask(spec, CellRole::kTarget);
+  const WindowRef w0 = job->PendingWindows()[0], w1 = job->PendingWindows()[1];
+  for (size_t i = 0; i < target.size(); ++i) {
+    if (!target[i]) continue;
+    EXPECT_EQ(w0.features[i], 0.5f) << i;
+    EXPECT_NE(w1.features[i], 0.5f) << i;
+  }
+}
+
 TEST_F(DdimSampleJobTest, ValidationNamesTheField) {
   SampleSpec s = PolicySpec(4, 10, 0.0f, 1);
   s.num_timesteps = 7;
@@ -283,6 +334,13 @@ TEST_F(DdimSampleJobTest, ValidationNamesTheField) {
   EXPECT_THAT(DdimSampleJob::Create(*model_, s),
               StatusIs(absl::StatusCode::kInvalidArgument,
                        HasSubstr("condition_noise")));
+  for (int n : {0, kMaxNumSamples + 1}) {
+    s = PolicySpec(4, 10, 0.0f, 1);
+    s.num_samples = n;
+    EXPECT_THAT(DdimSampleJob::Create(*model_, s),
+                StatusIs(absl::StatusCode::kInvalidArgument,
+                         HasSubstr("num_samples: must be in [1, 64]")));
+  }
   s = PolicySpec(4, 10, 0.0f, 1);
   s.values[D_ + 1] = std::nanf("");  // t=1 wrench: condition.
   EXPECT_THAT(DdimSampleJob::Create(*model_, s),

@@ -86,6 +86,33 @@ TEST_F(GrpcServiceTest, SampleActionsReturnsHorizonActionsInRawUnits) {
   EXPECT_EQ(again.actions(1).values(0), response.actions(1).values(0));
 }
 
+TEST_F(GrpcServiceTest, ConsensusSamplingReturnsTheMeanOfItsSamples) {
+  constexpr uint64_t kStep = 0x9E3779B97F4A7C15ull;  // sampling_job.h's rule.
+  mdf::v1::SampleActionsRequest request = PolicyRequest(2, 3, 77);
+  request.mutable_sampling()->set_num_samples(3);
+  mdf::v1::SampleActionsResponse consensus;
+  grpc::Status status =
+      server_->stub->SampleActions(Ctx().get(), request, &consensus);
+  ASSERT_TRUE(status.ok()) << status.error_message();
+  std::vector<mdf::v1::SampleActionsResponse> singles(3);
+  for (uint64_t n = 0; n < 3; ++n) {
+    mdf::v1::SampleActionsRequest one = PolicyRequest(2, 3, 77 + n * kStep);
+    status = server_->stub->SampleActions(Ctx().get(), one, &singles[n]);
+    ASSERT_TRUE(status.ok()) << status.error_message();
+  }
+  ASSERT_EQ(consensus.actions_size(), 3);
+  for (int a = 0; a < 3; ++a) {
+    for (int d = 0; d < consensus.actions(a).values_size(); ++d) {
+      const double mean =
+          (double(singles[0].actions(a).values(d)) +
+           singles[1].actions(a).values(d) + singles[2].actions(a).values(d)) /
+          3;
+      EXPECT_NEAR(consensus.actions(a).values(d), mean, 1e-5) << a << d;
+    }
+  }
+  EXPECT_NE(singles[0].actions(0).values(0), singles[1].actions(0).values(0));
+}
+
 TEST_F(GrpcServiceTest, WorldActionModeAndStateEstimateReturnExtraCells) {
   mdf::v1::SampleActionsRequest request = PolicyRequest(2, 3, 9);
   request.set_mode(mdf::v1::SAMPLE_MODE_WORLD_ACTION);
@@ -316,6 +343,14 @@ TEST_F(GrpcServiceTest, BadInputsAreRejectedNamingTheFieldAndExpectedValue) {
       {"eta out of range",
        [](auto* r) { r->mutable_sampling()->set_eta(2.0f); },
        grpc::StatusCode::INVALID_ARGUMENT, "sampling.eta: must be in [0, 1]"},
+      {"too many consensus samples",
+       [](auto* r) { r->mutable_sampling()->set_num_samples(65); },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "sampling.num_samples: must be in [0, 64] (0 = one sample), got 65"},
+      {"negative consensus samples",
+       [](auto* r) { r->mutable_sampling()->set_num_samples(-2); },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "sampling.num_samples: must be in [0, 64] (0 = one sample), got -2"},
       {"point cloud not in base frame",
        [](auto* r) {
          r->mutable_history(0)->mutable_pcd_partial()->set_frame_id("camera");

@@ -278,6 +278,39 @@ TEST(ExpertEpisodeTest, TraceRecordsEveryExecutedStep) {
   EXPECT_EQ(result->trace.back().step, result->steps);
   EXPECT_DOUBLE_EQ(result->trace.back().lateral_error_m,
                    result->final_lateral_error_m);
+  // The offset's direction has the lateral error's length (the hole's axis
+  // is vertical), and the hole is where seed 1000 put it.
+  for (const StepTrace& t : result->trace) {
+    EXPECT_NEAR(t.tip_minus_hole_xy_m.norm(), t.lateral_error_m, 1e-9);
+  }
+  absl::StatusOr<std::unique_ptr<Cell>> cell = Cell::Create(CellConfig());
+  ASSERT_TRUE(cell.ok()) << cell.status();
+  ASSERT_TRUE((*cell)->Reset(1000).ok());
+  const Eigen::Vector2d hole =
+      (*cell)->privileged().hole_frame.translation().head<2>();
+  EXPECT_NEAR((result->hole_xy_m - hole).norm(), 0.0, 1e-12);
+}
+
+TEST(ExpertEpisodeTest, PegOffsetRangeZeroCentresThePegAndKeepsTheScene) {
+  CellConfig centred;
+  centred.peg_offset_range = 0.0;
+  absl::StatusOr<std::unique_ptr<Cell>> a = Cell::Create(CellConfig());
+  absl::StatusOr<std::unique_ptr<Cell>> b = Cell::Create(centred);
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_TRUE((*a)->Reset(1016).ok());
+  ASSERT_TRUE((*b)->Reset(1016).ok());
+  // Same hole (the offset is drawn after it from the same stream) ...
+  EXPECT_NEAR(((*a)->privileged().hole_frame.translation() -
+               (*b)->privileged().hole_frame.translation())
+                  .norm(),
+              0.0, 1e-12);
+  // ... and the peg on the tool axis (the default draws a 2 mm offset for
+  // this seed): tip and TCP share x and y, the tool pointing down.
+  const auto tip_to_tcp_xy = [](const PrivilegedState& p) {
+    return (p.peg_tip.translation() - p.tcp.translation()).head<2>().norm();
+  };
+  EXPECT_LT(tip_to_tcp_xy((*b)->privileged()), 1e-4);
+  EXPECT_GT(tip_to_tcp_xy((*a)->privileged()), 1e-3);
 }
 
 }  // namespace

@@ -1,5 +1,6 @@
 #include "sim_client/dataset.h"
 
+#include <cmath>
 #include <filesystem>
 #include <set>
 
@@ -66,6 +67,34 @@ TEST(DatasetTest, WriteAndReadBackRoundTrip) {
   EXPECT_TRUE(j.at("preprocessing").contains("voxel_size"));
   EXPECT_TRUE(j.at("controller").contains("kp_pos"));
   std::filesystem::remove(path);
+}
+
+TEST(DatasetTest, DartNoisePerturbsTheExecutedPathAndRecordsTheExpert) {
+  auto cell = Cell::Create(CellConfig());
+  ASSERT_THAT(cell, IsOk());
+  ExpertConfig dart;
+  dart.dart_noise_std = 0.0015;
+  auto clean = RecordExpertEpisode(**cell, 1000);
+  auto noisy = RecordExpertEpisode(**cell, 1000, dart);
+  auto again = RecordExpertEpisode(**cell, 1000, dart);
+  ASSERT_THAT(clean, IsOk());
+  ASSERT_THAT(noisy, IsOk());
+  ASSERT_THAT(again, IsOk());
+  EXPECT_TRUE(clean->success);
+  EXPECT_TRUE(noisy->success);  // The expert corrects what the noise does.
+  // The first action is the expert's from the same start in both ...
+  for (int i = 0; i < 6; ++i) EXPECT_EQ(noisy->actions[i], clean->actions[i]);
+  // ... then the executed noise moves the robot elsewhere: by step 3 the
+  // TCP is off the clean path by about the noise.
+  const int p = 3 * kProprioDim;
+  const double off = std::hypot(noisy->proprio[p] - clean->proprio[p],
+                                noisy->proprio[p + 1] - clean->proprio[p + 1]);
+  EXPECT_GT(off, 1e-4);
+  EXPECT_LT(off, 0.01);
+  // Reproducible: the noise stream is seeded by the episode seed.
+  EXPECT_EQ(noisy->actions, again->actions);
+  EXPECT_EQ(noisy->proprio, again->proprio);
+  EXPECT_EQ(ToJson(dart).at("dart_noise_std").get<double>(), 0.0015);
 }
 
 TEST(DatasetTest, MissingDemoIsAnError) {

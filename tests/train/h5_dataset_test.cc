@@ -230,5 +230,28 @@ TEST(ReadDatasetShardsTest, RejectsShardsFromDifferentCells) {
               StatusIs(absl::StatusCode::kInvalidArgument));
 }
 
+TEST(ReadDatasetShardsTest, MixesExpertsOfOneCellAndListsThem) {
+  const std::string a = TempPath("shard_expert_a.h5");
+  const std::string b = TempPath("shard_expert_b.h5");
+  const std::string c = TempPath("shard_expert_c.h5");
+  WriteShard(a, R"({"task":"t","expert":{"dart_noise_std":0}})", 1.0f);
+  WriteShard(b, R"({"expert":{"dart_noise_std":0.0015},"task":"t"})", 2.0f);
+  WriteShard(c, R"({"task":"u","expert":{"dart_noise_std":0}})", 3.0f);
+  auto both = ReadDatasetShards(a + "," + b);
+  ASSERT_THAT(both, IsOk());
+  EXPECT_EQ(both->train.size(), 2u);
+  EXPECT_EQ(both->env_json,
+            R"({"experts":[{"dart_noise_std":0},{"dart_noise_std":0.0015}],)"
+            R"("task":"t"})");
+  // Same experts: the first shard's env as it is.
+  auto same = ReadDatasetShards(a + "," + a);
+  ASSERT_THAT(same, IsOk());
+  EXPECT_EQ(same->env_json, R"({"task":"t","expert":{"dart_noise_std":0}})");
+  // The cell itself must still agree.
+  EXPECT_THAT(ReadDatasetShards(a + "," + c),
+              StatusIs(absl::StatusCode::kFailedPrecondition,
+                       HasSubstr("shard_expert_c.h5")));
+}
+
 }  // namespace
 }  // namespace mdf::train
