@@ -172,6 +172,9 @@ absl::StatusOr<EpisodeRecord> RecordExpertEpisode(Cell& cell, uint64_t seed,
   const size_t cloud = static_cast<size_t>(ep.num_points) * 3;
   std::mt19937_64 dart_rng(seed ^ 0xda27da27da27da27ull);
   std::normal_distribution<double> dart(0.0, 1.0);
+  const int kick_step =
+      cfg.dart_kick_std > 0 ? static_cast<int>(dart_rng() % 3) : -1;
+  int descend_steps = 0;
   while (!cell.done()) {
     MDF_ASSIGN_OR_RETURN(Observation obs, cell.Observe());
     const Expert::Phase phase = expert.phase();  // The one Act() acts in.
@@ -181,6 +184,11 @@ absl::StatusOr<EpisodeRecord> RecordExpertEpisode(Cell& cell, uint64_t seed,
                                    phase == Expert::Phase::kDescend)) {
       executed.x() += cfg.dart_noise_std * dart(dart_rng);
       executed.y() += cfg.dart_noise_std * dart(dart_rng);
+    }
+    if (phase == Expert::Phase::kDescend && descend_steps++ == kick_step &&
+        cfg.dart_kick_std > 0) {
+      executed.x() += cfg.dart_kick_std * dart(dart_rng);
+      executed.y() += cfg.dart_kick_std * dart(dart_rng);
     }
     MDF_RETURN_IF_ERROR(cell.Step(executed));
     ep.pcd_partial.insert(ep.pcd_partial.end(), obs.pcd_partial.data(),

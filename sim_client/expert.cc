@@ -17,7 +17,8 @@ nlohmann::json ToJson(const ExpertConfig& c) {
           {"spiral_step", c.spiral_step},
           {"search_gain", c.search_gain},
           {"spiral_max_radius", c.spiral_max_radius},
-          {"dart_noise_std", c.dart_noise_std}};
+          {"dart_noise_std", c.dart_noise_std},
+          {"dart_kick_std", c.dart_kick_std}};
 }
 
 void Expert::Reset(const Cell& cell, uint64_t seed) {

@@ -43,6 +43,12 @@ struct ExpertConfig {
   // there the expert's own correction. 0 = off. Used by
   // RecordExpertEpisode, which records the noise-free action.
   double dart_noise_std = 0.0;
+  // One lateral kick instead (std, m, per axis): added to the executed
+  // action at the k-th step of the descent, k uniform in {0, 1, 2}, so the
+  // peg is off the hole just above the plate once per episode. Per-step
+  // noise also makes the *future* actions of a training chunk corrections
+  // of noise the policy never meets; a single kick leaves them clean.
+  double dart_kick_std = 0.0;
 };
 
 // Recorded with datasets (env "expert"), so a model's provenance says which

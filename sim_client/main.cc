@@ -55,6 +55,10 @@ ABSL_FLAG(double, dart_noise_mm, 0.0,
           "collect: DART noise, std (mm) of Gaussian noise added to the "
           "executed lateral action before contact; the expert's own action is "
           "recorded (ExpertConfig::dart_noise_std). 0 = off");
+ABSL_FLAG(double, dart_kick_mm, 0.0,
+          "collect: one lateral kick (std, mm) of the executed action early "
+          "in the descent, instead of per-step noise "
+          "(ExpertConfig::dart_kick_std). 0 = off");
 ABSL_FLAG(bool, episode, false, "render: export every step of an episode");
 ABSL_FLAG(std::string, report, "",
           "plot-scores: mdf_sim_client --monitor report (JSON)");
@@ -107,10 +111,12 @@ absl::Status Collect() {
   expert.spiral_max_radius =
       1e-3 * absl::GetFlag(FLAGS_expert_spiral_max_radius_mm);
   expert.dart_noise_std = 1e-3 * absl::GetFlag(FLAGS_dart_noise_mm);
+  expert.dart_kick_std = 1e-3 * absl::GetFlag(FLAGS_dart_kick_mm);
   if (expert.hole_noise_std < 0 || expert.spiral_max_radius <= 0 ||
-      expert.dart_noise_std < 0) {
+      expert.dart_noise_std < 0 || expert.dart_kick_std < 0) {
     return absl::InvalidArgumentError(
-        "--expert_hole_noise_mm and --dart_noise_mm must be >= 0 and "
+        "--expert_hole_noise_mm, --dart_noise_mm and --dart_kick_mm must be "
+        ">= 0 and "
         "--expert_spiral_max_radius_mm > 0");
   }
   nlohmann::json env = ToJson(config);

@@ -97,6 +97,25 @@ TEST(DatasetTest, DartNoisePerturbsTheExecutedPathAndRecordsTheExpert) {
   EXPECT_EQ(ToJson(dart).at("dart_noise_std").get<double>(), 0.0015);
 }
 
+TEST(DatasetTest, DartKickLeavesTheApproachAndMovesTheDescent) {
+  auto cell = Cell::Create(CellConfig());
+  ASSERT_THAT(cell, IsOk());
+  ExpertConfig kick;
+  kick.dart_kick_std = 0.002;
+  auto clean = RecordExpertEpisode(**cell, 1001);
+  auto kicked = RecordExpertEpisode(**cell, 1001, kick);
+  ASSERT_THAT(clean, IsOk());
+  ASSERT_THAT(kicked, IsOk());
+  EXPECT_TRUE(kicked->success);
+  // The approach (its first steps at least) is the clean one, bit for bit ...
+  for (int i = 0; i < 3 * kProprioDim; ++i) {
+    EXPECT_EQ(kicked->proprio[i], clean->proprio[i]) << i;
+  }
+  // ... and the kick changes what follows.
+  EXPECT_NE(kicked->proprio, clean->proprio);
+  EXPECT_EQ(ToJson(kick).at("dart_kick_std").get<double>(), 0.002);
+}
+
 TEST(DatasetTest, MissingDemoIsAnError) {
   EXPECT_FALSE(ReadDemo("/nonexistent/file.h5", "demo_0").ok());
 }
