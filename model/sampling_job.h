@@ -20,9 +20,9 @@
 // over the same spec, N windows per forward pass (the scheduler batches
 // them), and the result's target cells are the element-wise mean of the N
 // final samples — an estimate of the model's conditional mean with 1/N of
-// one sample's variance. A policy whose demonstrations carry per-episode
-// noise (the expert's perturbed hole estimate) otherwise reproduces that
-// noise in every chunk. Chain 0 uses `seed` and is bit-identical to the
+// one sample's variance, for predictions that want the mean rather than a
+// draw (a policy that searches by its samples' spread may do worse: SERVING.md
+// "Consensus sampling"). Chain 0 uses `seed` and is bit-identical to the
 // N = 1 job; chain j > 0 uses seed + j·0x9E3779B97F4A7C15 (mod 2⁶⁴) and draws
 // its blocks in the same order. The parity hooks apply to chain 0 only.
 //
@@ -82,10 +82,9 @@ class DdimSampleJob : public EngineJob {
   // Validates spec against model.config(): INVALID_ARGUMENT naming the field
   // ("num_timesteps", "values", "roles", "steps", "eta", "initial_noise",
   // "discard_noise", "condition_levels", "condition_noise", "num_samples"),
-  // including
-  // non-finite condition values. The job copies
-  // what it needs from `model`; drive it only with a model of the same
-  // config (the server keeps the shared_ptr alongside the job).
+  // including non-finite condition values. The job copies what it needs
+  // from `model`; drive it only with a model of the same config (the server
+  // keeps the shared_ptr alongside the job).
   static absl::StatusOr<std::unique_ptr<DdimSampleJob>> Create(
       const Model& model, SampleSpec spec);
 
