@@ -90,8 +90,8 @@ def main(paths):
             cells = []
             for k in range(4):
                 b = [r for r in directed
-                     if edges[k] <= r["hole_xy_m"][axis] <= edges[k + 1]
-                     and (k == 3 or r["hole_xy_m"][axis] < edges[k + 1])]
+                     if edges[k] <= r["hole_xy_m"][axis]
+                     and (r["hole_xy_m"][axis] < edges[k + 1] or k == 3)]
                 if b:
                     cells.append(
                         f"{edges[k]:+.3f}..{edges[k + 1]:+.3f} m: "

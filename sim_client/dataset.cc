@@ -180,15 +180,17 @@ absl::StatusOr<EpisodeRecord> RecordExpertEpisode(Cell& cell, uint64_t seed,
     const Expert::Phase phase = expert.phase();  // The one Act() acts in.
     const Vector6d action = expert.Act(cell);
     Vector6d executed = action;
+    auto push_laterally = [&](double std_m) {
+      executed.x() += std_m * dart(dart_rng);
+      executed.y() += std_m * dart(dart_rng);
+    };
     if (cfg.dart_noise_std > 0 && (phase == Expert::Phase::kApproach ||
                                    phase == Expert::Phase::kDescend)) {
-      executed.x() += cfg.dart_noise_std * dart(dart_rng);
-      executed.y() += cfg.dart_noise_std * dart(dart_rng);
+      push_laterally(cfg.dart_noise_std);
     }
     if (phase == Expert::Phase::kDescend && descend_steps++ == kick_step &&
         cfg.dart_kick_std > 0) {
-      executed.x() += cfg.dart_kick_std * dart(dart_rng);
-      executed.y() += cfg.dart_kick_std * dart(dart_rng);
+      push_laterally(cfg.dart_kick_std);
     }
     MDF_RETURN_IF_ERROR(cell.Step(executed));
     ep.pcd_partial.insert(ep.pcd_partial.end(), obs.pcd_partial.data(),

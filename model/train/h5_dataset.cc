@@ -563,18 +563,21 @@ absl::StatusOr<DatasetEpisodes> ReadDatasetShards(
     return absl::InvalidArgumentError("no dataset file given");
   }
   const bool sharded = out.paths.size() > 1;
-  // The env without its "expert" key (the cell), and the experts by shard.
+  // The env without its "expert" key (the cell; an env that is not JSON is
+  // compared as its text), and the experts by shard.
   auto split_expert = [](const std::string& env_json) {
     nlohmann::json env = nlohmann::json::parse(env_json, nullptr,
                                                /*allow_exceptions=*/false);
+    if (env.is_discarded())
+      return std::pair{nlohmann::json(env_json), nlohmann::json(nullptr)};
     nlohmann::json expert = nullptr;
     if (env.is_object() && env.contains("expert")) {
-      expert = env["expert"];
+      expert = std::move(env["expert"]);
       env.erase("expert");
     }
-    return std::pair{env.is_discarded() ? env_json : env.dump(), expert};
+    return std::pair{std::move(env), std::move(expert)};
   };
-  std::string cell_json;
+  nlohmann::json first_cell;
   nlohmann::json experts = nlohmann::json::array();
   bool experts_differ = false;
   for (size_t i = 0; i < out.paths.size(); ++i) {
@@ -584,8 +587,8 @@ absl::StatusOr<DatasetEpisodes> ReadDatasetShards(
     if (i == 0) {
       out.env_json = reader->env_json();
       out.modalities_json = reader->modalities_json();
-      cell_json = std::move(cell);
-    } else if (cell != cell_json) {
+      first_cell = std::move(cell);
+    } else if (cell != first_cell) {
       return absl::FailedPreconditionError(absl::StrCat(
           out.paths[i], ": its /data env attribute differs from ", out.paths[0],
           "'s; shards must come from one cell configuration"));
@@ -603,11 +606,9 @@ absl::StatusOr<DatasetEpisodes> ReadDatasetShards(
       }
     }
   }
-  if (experts_differ) {
-    nlohmann::json env = nlohmann::json::parse(out.env_json);
-    env.erase("expert");
-    env["experts"] = std::move(experts);
-    out.env_json = env.dump();
+  if (experts_differ) {  // Only object envs have experts to differ.
+    first_cell["experts"] = std::move(experts);
+    out.env_json = first_cell.dump();
   }
   return out;
 }

@@ -4,6 +4,7 @@
 #include <filesystem>
 #include <set>
 
+#include "common/status_macros.h"
 #include "common/status_matchers.h"
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
@@ -69,14 +70,19 @@ TEST(DatasetTest, WriteAndReadBackRoundTrip) {
   std::filesystem::remove(path);
 }
 
+// Records seed's episode with `expert` on a fresh default cell.
+absl::StatusOr<EpisodeRecord> Record(uint64_t seed,
+                                     const ExpertConfig& expert = {}) {
+  MDF_ASSIGN_OR_RETURN(std::unique_ptr<Cell> cell, Cell::Create(CellConfig()));
+  return RecordExpertEpisode(*cell, seed, expert);
+}
+
 TEST(DatasetTest, DartNoisePerturbsTheExecutedPathAndRecordsTheExpert) {
-  auto cell = Cell::Create(CellConfig());
-  ASSERT_THAT(cell, IsOk());
   ExpertConfig dart;
   dart.dart_noise_std = 0.0015;
-  auto clean = RecordExpertEpisode(**cell, 1000);
-  auto noisy = RecordExpertEpisode(**cell, 1000, dart);
-  auto again = RecordExpertEpisode(**cell, 1000, dart);
+  auto clean = Record(1000);
+  auto noisy = Record(1000, dart);
+  auto again = Record(1000, dart);
   ASSERT_THAT(clean, IsOk());
   ASSERT_THAT(noisy, IsOk());
   ASSERT_THAT(again, IsOk());
@@ -98,12 +104,10 @@ TEST(DatasetTest, DartNoisePerturbsTheExecutedPathAndRecordsTheExpert) {
 }
 
 TEST(DatasetTest, DartKickLeavesTheApproachAndMovesTheDescent) {
-  auto cell = Cell::Create(CellConfig());
-  ASSERT_THAT(cell, IsOk());
   ExpertConfig kick;
   kick.dart_kick_std = 0.002;
-  auto clean = RecordExpertEpisode(**cell, 1001);
-  auto kicked = RecordExpertEpisode(**cell, 1001, kick);
+  auto clean = Record(1001);
+  auto kicked = Record(1001, kick);
   ASSERT_THAT(clean, IsOk());
   ASSERT_THAT(kicked, IsOk());
   EXPECT_TRUE(kicked->success);
