@@ -188,6 +188,12 @@ bool ControlStream::SendHistoryOnly(const mdf::v1::Frame& frame) {
   return stream_->Write(request);
 }
 
+bool ControlStream::UpdateSampling(const mdf::v1::SamplingOptions& sampling) {
+  mdf::v1::ControlRequest request;
+  *request.mutable_sampling() = sampling;
+  return stream_->Write(request);
+}
+
 absl::StatusOr<mdf::v1::ActionChunk> ControlStream::Read() {
   mdf::v1::ControlResponse response;
   while (stream_->Read(&response)) {

@@ -105,6 +105,10 @@ class ControlStream {
   // Queues a frame that only enters the server's history window: no chunk
   // comes back for it (ControlRequest.history_frame).
   bool SendHistoryOnly(const mdf::v1::Frame& frame);
+  // New DDIM options for the chunks of frames sent after it
+  // (ControlRequest.sampling); false once the stream is broken. An invalid
+  // one ends the stream with INVALID_ARGUMENT (Close returns it).
+  bool UpdateSampling(const mdf::v1::SamplingOptions& sampling);
   // Blocks for the next chunk; NOT_FOUND-free: OUT_OF_RANGE when the server
   // ended the stream (Close gives its status). Skips other messages
   // (FrameScores of monitored sessions).

@@ -15,6 +15,10 @@ along the direction from the hole towards the centre of the hole's range
 (0.55, 0) m — positive when the policy lands pulled towards the middle of its
 training distribution — and the landing error by the hole's x and y.
 
+Reports of runs that switch sampling at contact (--contact_num_samples,
+session 11) carry the step at which the wrist force sensed contact; it is
+compared with the first geometric contact.
+
   scripts/landing_table.py results/diagnosis/session9/v5_trace_seeds1000.json.xz
 """
 import json
@@ -44,6 +48,8 @@ def episode_row(e):
            "landing_mm": 1e3 * contact[0]["lateral_error_m"],
            "closest_mm": 1e3 * min(t["lateral_error_m"] for t in contact),
            "contact_step": contact[0]["step"]}
+    if e.get("contact_step", -1) >= 0:  # measured (--contact_num_samples)
+        row["sensed_minus_contact_steps"] = e["contact_step"] - contact[0]["step"]
     if "hole_xy_m" in e and "tip_minus_hole_xy_m" in contact[0]:
         hx, hy = e["hole_xy_m"]
         ox, oy = contact[0]["tip_minus_hole_xy_m"]
@@ -78,6 +84,12 @@ def main(paths):
     describe([r for r in rows if r["success"]], "success")
     failed = [r for r in rows if not r["success"]]
     describe(failed, "failure")
+    sensed = [r["sensed_minus_contact_steps"] for r in rows
+              if "sensed_minus_contact_steps" in r]
+    if sensed:
+        print("contact sensed from the wrench minus first geometric contact "
+              f"(steps): median {statistics.median(sensed):+.0f}, range "
+              f"{min(sensed):+d}..{max(sensed):+d} over {len(sensed)} episodes")
     directed = [r for r in rows if "towards_centre_mm" in r]
     if directed:
         print("landing offset towards the centre of the hole's range: mean "

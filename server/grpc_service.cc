@@ -285,10 +285,18 @@ class ControlReactor : public ControlReactorBase {
     } else if (request_.kind_case() == mdf::v1::ControlRequest::kHistoryFrame) {
       session_->OnFrame(std::move(*request_.mutable_history_frame()),
                         absl::Now(), /*wants_chunk=*/false);
+    } else if (request_.kind_case() == mdf::v1::ControlRequest::kSampling) {
+      absl::Status updated = session_->UpdateSampling(request_.sampling());
+      if (!updated.ok()) {
+        session_->Close("invalid_message");
+        End(std::move(updated));
+        return;
+      }
     } else {
       session_->Close("invalid_message");
       End(absl::InvalidArgumentError(
-          "frame: after SessionOptions only frames may be sent"));
+          "frame: after SessionOptions only frames and sampling updates may be "
+          "sent"));
       return;
     }
     request_.Clear();

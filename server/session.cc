@@ -112,7 +112,10 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
                               : mdf::v1::SAMPLE_MODE_POLICY;
   session->window_.state_estimate = options.estimate_state();
   session->window_.condition_levels = std::move(condition_levels);
-  session->sampling_ = sampling;
+  {
+    absl::MutexLock lock(&session->mu_);
+    session->sampling_ = sampling;
+  }
   session->rules_ = std::move(rules);
   session->idle_timeout_ = options.idle_timeout_seconds() > 0
                                ? absl::Seconds(options.idle_timeout_seconds())
@@ -163,7 +166,7 @@ void ControlSession::OnFrame(mdf::v1::Frame frame, absl::Time arrival,
   {
     absl::MutexLock lock(&mu_);
     if (ended_) return;
-    inbox_.push_back({std::move(frame), arrival, wants_chunk});
+    inbox_.push_back({std::move(frame), arrival, wants_chunk, sampling_});
     last_frame_ = arrival;
     ++frames_received_;
     if (!busy_) busy_ = start = true;
@@ -171,6 +174,15 @@ void ControlSession::OnFrame(mdf::v1::Frame frame, absl::Time arrival,
   if (start) {
     core_->pool().Schedule([self = shared_from_this()] { self->Process(); });
   }
+}
+
+absl::Status ControlSession::UpdateSampling(
+    const mdf::v1::SamplingOptions& options) {
+  MDF_ASSIGN_OR_RETURN(ResolvedSampling sampling,
+                       ResolveSampling(*served_->model, options, "sampling"));
+  absl::MutexLock lock(&mu_);
+  sampling_ = sampling;
+  return absl::OkStatus();
 }
 
 void ControlSession::FinishWhenIdle() {
@@ -314,7 +326,7 @@ void ControlSession::Process() {
   }
   PolicyWindow w = window_;
   w.history = static_cast<int>(window.size());  // Fewer until it fills.
-  ResolvedSampling sampling = sampling_;
+  ResolvedSampling sampling = batch.back().sampling;
   sampling.seed += first_index + batch.size();  // A fresh draw per chunk.
   absl::StatusOr<SampleSpec> spec = BuildPolicySpec(model, window, w, sampling);
   absl::StatusOr<std::unique_ptr<DdimSampleJob>> job =

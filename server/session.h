@@ -81,6 +81,11 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
   // ControlRequest.history_frame).
   void OnFrame(mdf::v1::Frame frame, absl::Time arrival = absl::Now(),
                bool wants_chunk = true);
+  // ControlRequest.sampling: frames queued after this call are sampled with
+  // `options` (resolved against the pinned model like open.sampling). On
+  // INVALID_ARGUMENT (naming "sampling.<field>") the session keeps its
+  // options; the caller ends the stream.
+  absl::Status UpdateSampling(const mdf::v1::SamplingOptions& options);
   // The robot will send no more frames: end with OK once the chunk in
   // progress (if any) has been delivered.
   void FinishWhenIdle();
@@ -121,7 +126,6 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
 
   // Fixed at Open.
   PolicyWindow window_;
-  ResolvedSampling sampling_;
   FrameRules rules_;
   absl::Duration idle_timeout_;
   double control_period_s_ = 0.1;
@@ -137,7 +141,10 @@ class ControlSession : public std::enable_shared_from_this<ControlSession> {
     mdf::v1::Frame frame;
     absl::Time arrival;
     bool wants_chunk = true;
+    ResolvedSampling sampling;  // In effect when the frame arrived.
   };
+  // Open's options until the robot sends new ones (UpdateSampling).
+  ResolvedSampling sampling_ ABSL_GUARDED_BY(mu_);
   std::vector<Pending> inbox_ ABSL_GUARDED_BY(mu_);
   std::deque<EncodedFrame> history_ ABSL_GUARDED_BY(mu_);
   bool busy_ ABSL_GUARDED_BY(mu_) = false;

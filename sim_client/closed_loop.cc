@@ -318,10 +318,30 @@ class ClosedLoopRunner::Episode {
   bool alert_pending_ = false;
   bool reacting_ = false;
   bool stopped_ = false;
+  // Contact detection for options_.contact_sampling.
+  bool have_tare_ = false;
+  Eigen::Vector3d force_tare_ = Eigen::Vector3d::Zero();
+  bool sampling_switched_ = false;
 };
 
 absl::StatusOr<uint64_t> ClosedLoopRunner::Episode::SendFrame(bool decision) {
   MDF_ASSIGN_OR_RETURN(const Observation obs, cell_->Observe());
+  if (options_.contact_sampling.has_value() && !sampling_switched_) {
+    const Eigen::Vector3d force = obs.wrench.head<3>();
+    if (!have_tare_) {
+      force_tare_ = force;
+      have_tare_ = true;
+    } else if ((force - force_tare_).norm() > options_.contact_force_n) {
+      result_.contact_step = cell_->step_count();
+      sampling_switched_ = true;
+      // Before this frame, so the chunk for it already uses the new options.
+      if (!stream_->UpdateSampling(*options_.contact_sampling)) {
+        const absl::Status closed = stream_->Close();
+        return closed.ok() ? absl::InternalError("stream closed while sending")
+                           : closed;
+      }
+    }
+  }
   const uint64_t seq = ++frame_seq_;
   // Timestamps are simulated time, so observation age is in sim time.
   const mdf::v1::Frame frame =
@@ -539,6 +559,10 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   if (options_.execute_actions < 1) {
     return absl::InvalidArgumentError("execute_actions must be >= 1");
   }
+  if (options_.contact_sampling.has_value() &&
+      !(options_.contact_force_n > 0.0)) {
+    return absl::InvalidArgumentError("contact_force_n must be > 0");
+  }
   if (options_.raw_clouds && Corrupts(options_.corruption)) {
     return absl::InvalidArgumentError(
         "cloud corruption applies to locally preprocessed clouds; it cannot "
@@ -725,6 +749,7 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
          {"latency_p99_s", Percentile(r.chunk_latency_s, 0.99)},
          {"chunk_latency_s", r.chunk_latency_s},
          {"hole_xy_m", {r.hole_xy_m.x(), r.hole_xy_m.y()}},
+         {"contact_step", r.contact_step},
          {"final_lateral_error_m", r.final_lateral_error_m},
          {"final_depth_m", r.final_depth_m},
          {"max_depth_m", r.max_depth_m},
@@ -754,6 +779,13 @@ nlohmann::json BaseReportJson(const ClosedLoopOptions& options,
             {"mode", mdf::v1::SampleMode_Name(so.mode())},
             {"steps", so.sampling().steps()},
             {"eta", eta},
+            {"num_samples", so.sampling().num_samples()},
+            // null: no switch at contact.
+            {"contact_num_samples",
+             options.contact_sampling.has_value()
+                 ? nlohmann::json(options.contact_sampling->num_samples())
+                 : nlohmann::json(nullptr)},
+            {"contact_force_n", options.contact_force_n},
             {"estimate_state", so.estimate_state()},
             {"absent_modalities", absent},
             {"condition_levels", condition_levels},

@@ -25,6 +25,7 @@
 
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <random>
 #include <string>
 #include <vector>
@@ -111,6 +112,15 @@ struct ClosedLoopOptions {
   // instead of the locally preprocessed 512-point pcd_partial. Both give the
   // model bit-identical clouds (same pointcloud::PreprocessCameraCloud call).
   bool raw_clouds = false;
+  // Switch the DDIM options at first contact (session 11). When set, once
+  // the measured wrist force differs from the episode's first reading (the
+  // F/T sensor tared at the start, as a real robot does) by more than
+  // contact_force_n, the runner sends these options
+  // (ControlRequest.sampling) before its next decision frame: e.g.
+  // consensus sampling while approaching (session.sampling.num_samples) and
+  // one sample in contact, where the search needs the spread between chunks.
+  std::optional<mdf::v1::SamplingOptions> contact_sampling;
+  double contact_force_n = 3.0;  // N, > 0
 };
 
 // Applies the disturbance due at control step `step` (call before executing
@@ -174,6 +184,10 @@ struct EpisodeResult {
   // The hole's entrance centre, base-frame x and y (m); the episode's
   // configuration, for studies of where in the workspace it fails.
   Eigen::Vector2d hole_xy_m = Eigen::Vector2d::Zero();
+  // Control step of the first frame whose tared wrist force exceeded
+  // ClosedLoopOptions::contact_force_n (measured, as the robot sees it);
+  // -1 = never. Filled when contact_sampling is set.
+  int contact_step = -1;
   std::vector<StepTrace> trace;
 
   // Monitoring (empty / defaults when the session is not monitored).

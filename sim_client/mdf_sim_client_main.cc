@@ -40,6 +40,15 @@ ABSL_FLAG(int, steps, 0, "DDIM steps; 0 = the model's default");
 ABSL_FLAG(int, num_samples, 0,
           "consensus sampling: each chunk is the mean of this many samples "
           "drawn in one batch (0/1 = one sample; <= 64)");
+ABSL_FLAG(int, contact_num_samples, -1,
+          "switch consensus sampling at first contact: once the tared wrist "
+          "force exceeds --contact_force_n the session's later chunks use "
+          "this many samples (0/1 = one sample; the other sampling options "
+          "stay), e.g. --num_samples=8 --contact_num_samples=1; -1 = no "
+          "switch");
+ABSL_FLAG(double, contact_force_n, 3.0,
+          "contact threshold for --contact_num_samples: change of the wrist "
+          "force from the episode's first reading (N)");
 ABSL_FLAG(std::optional<double>, eta, std::nullopt,
           "DDIM eta in [0, 1]; unset = the served model's default");
 ABSL_FLAG(std::string, mode, "policy", "policy or world_action");
@@ -190,6 +199,12 @@ int main(int argc, char** argv) {
   }
   session.set_robot_id("mdf_sim_client");
   options.raw_clouds = absl::GetFlag(FLAGS_raw_clouds);
+  if (const int n = absl::GetFlag(FLAGS_contact_num_samples); n >= 0) {
+    mdf::v1::SamplingOptions contact = session.sampling();
+    contact.set_num_samples(n);
+    options.contact_sampling = contact;
+    options.contact_force_n = absl::GetFlag(FLAGS_contact_force_n);
+  }
   options.corruption.translate_m = absl::GetFlag(FLAGS_pcd_translate_m);
   options.corruption.jitter_m = absl::GetFlag(FLAGS_pcd_jitter_m);
   options.corruption.dropout = absl::GetFlag(FLAGS_pcd_dropout);

@@ -5,6 +5,7 @@
 #include <cstring>
 #include <functional>
 #include <map>
+#include <optional>
 #include <thread>
 #include <vector>
 
@@ -709,6 +710,68 @@ TEST_F(GrpcServiceTest, StreamConditionLevelShowsTheCloudNoised) {
   ASSERT_EQ(again.size(), 1u);
   EXPECT_GT(MaxActionDiff(noised[0], clean[0]), 1e-6f);
   EXPECT_EQ(MaxActionDiff(noised[0], again[0]), 0.0f);
+}
+
+TEST_F(GrpcServiceTest, StreamSamplingUpdateAppliesToLaterFrames) {
+  // Seeded h = 2 sessions over frames 0 and 1, each chunk awaited before the
+  // next frame; `update` (if set) is sent between the two frames.
+  auto run = [&](int open_samples, std::optional<int> update) {
+    grpc::ClientContext ctx;
+    std::unique_ptr<Stream> stream = server_->stub->StreamControl(&ctx);
+    mdf::v1::ControlRequest open = OpenRequest(2, 2);
+    open.mutable_open()->mutable_sampling()->set_seed(7);
+    open.mutable_open()->mutable_sampling()->set_num_samples(open_samples);
+    EXPECT_TRUE(stream->Write(open));
+    std::vector<mdf::v1::ActionChunk> chunks;
+    mdf::v1::ControlResponse response;
+    EXPECT_TRUE(stream->Read(&response));
+    EXPECT_TRUE(stream->Write(FrameRequest(0)));
+    EXPECT_TRUE(stream->Read(&response));
+    chunks.push_back(response.chunk());
+    if (update.has_value()) {
+      mdf::v1::ControlRequest u;
+      *u.mutable_sampling() = open.open().sampling();
+      u.mutable_sampling()->set_num_samples(*update);
+      EXPECT_TRUE(stream->Write(u));
+    }
+    EXPECT_TRUE(stream->Write(FrameRequest(1)));
+    stream->WritesDone();
+    for (auto& c : DrainChunks(*stream)) chunks.push_back(std::move(c));
+    EXPECT_TRUE(stream->Finish().ok());
+    return chunks;
+  };
+  const auto single = run(0, std::nullopt);
+  const auto consensus = run(3, std::nullopt);
+  const auto switched = run(0, 3);
+  const auto back = run(3, 0);
+  ASSERT_EQ(single.size(), 2u);
+  ASSERT_EQ(consensus.size(), 2u);
+  ASSERT_EQ(switched.size(), 2u);
+  ASSERT_EQ(back.size(), 2u);
+  EXPECT_GT(MaxActionDiff(single[1], consensus[1]), 1e-6f);
+  // The chunk before the update keeps the open options, the one after it
+  // takes the new ones, with the same seeds as a session opened with them.
+  EXPECT_EQ(MaxActionDiff(switched[0], single[0]), 0.0f);
+  EXPECT_EQ(MaxActionDiff(switched[1], consensus[1]), 0.0f);
+  EXPECT_EQ(MaxActionDiff(back[0], consensus[0]), 0.0f);
+  EXPECT_EQ(MaxActionDiff(back[1], single[1]), 0.0f);
+
+  // An invalid update ends the session, naming the field.
+  grpc::ClientContext ctx;
+  std::unique_ptr<Stream> stream = server_->stub->StreamControl(&ctx);
+  ASSERT_TRUE(stream->Write(OpenRequest(2, 2)));
+  mdf::v1::ControlResponse response;
+  ASSERT_TRUE(stream->Read(&response));
+  mdf::v1::ControlRequest u;
+  u.mutable_sampling()->set_num_samples(65);
+  ASSERT_TRUE(stream->Write(u));
+  while (stream->Read(&response)) {
+  }
+  const grpc::Status s = stream->Finish();
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(),
+              HasSubstr("sampling.num_samples: must be in [0, 64] (0 = one "
+                        "sample), got 65"));
 }
 
 TEST_F(GrpcServiceTest, StreamDisconnectAndIdleTimeoutReapTheSession) {

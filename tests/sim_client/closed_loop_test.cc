@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstring>
 #include <memory>
+#include <optional>
 #include <random>
 
 #include "absl/strings/str_cat.h"
@@ -125,19 +126,28 @@ TEST(SummarizeTest, WilsonIntervalAndLatencyPercentiles) {
   EXPECT_THAT(s.latency_max_s, DoubleNear(0.010, 1e-9));
 }
 
-TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
+// A real in-process server on a tiny random-weight cell model, and a client
+// connected to it over loopback.
+struct ServedCellModel {
+  explicit ServedCellModel(const ModelConfig& config = CellModelConfig()) {
+    serving::testing::WriteTestModel(repo.path(), "cell_tiny", 1, 5, config);
+    server = std::make_unique<serving::testing::TestServer>(
+        serving::testing::LoopbackOptions(repo.path()));
+    client::ClientOptions options;
+    options.target = absl::StrCat("127.0.0.1:", server->server->grpc_port());
+    absl::StatusOr<std::unique_ptr<client::MdfClient>> connected =
+        client::MdfClient::Connect(options);
+    EXPECT_TRUE(connected.ok()) << connected.status();
+    if (connected.ok()) client = *std::move(connected);
+  }
   serving::testing::TempDir repo;
-  serving::testing::WriteTestModel(repo.path(), "cell_tiny", 1, 5,
-                                   CellModelConfig());
-  serving::testing::TestServer server(
-      serving::testing::LoopbackOptions(repo.path()));
+  std::unique_ptr<serving::testing::TestServer> server;
+  std::unique_ptr<client::MdfClient> client;
+};
 
-  client::ClientOptions client_options;
-  client_options.target =
-      absl::StrCat("127.0.0.1:", server.server->grpc_port());
-  absl::StatusOr<std::unique_ptr<client::MdfClient>> client =
-      client::MdfClient::Connect(client_options);
-  ASSERT_TRUE(client.ok()) << client.status();
+TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
+  ServedCellModel served;
+  ASSERT_NE(served.client, nullptr);
 
   ClosedLoopOptions options;
   options.session.set_history(2);
@@ -146,7 +156,7 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
   options.execute_actions = 2;
   CellConfig cell;
   cell.episode_seconds = 1.0;  // 10 policy steps
-  ClosedLoopRunner runner(client->get(), options, cell);
+  ClosedLoopRunner runner(served.client.get(), options, cell);
 
   absl::StatusOr<EpisodeResult> result = runner.RunEpisode(1000);
   ASSERT_TRUE(result.ok()) << result.status();
@@ -174,16 +184,8 @@ TEST(ClosedLoopTest, RunsAnEpisodeOverStreamControlAgainstARealServer) {
 TEST(ClosedLoopTest, RawCloudsExecuteTheSameActionsAsLocalPreprocessing) {
   ModelConfig config = CellModelConfig();
   config.modalities[0].preprocessing = CellConfig().pcd;
-  serving::testing::TempDir repo;
-  serving::testing::WriteTestModel(repo.path(), "cell_tiny", 1, 5, config);
-  serving::testing::TestServer server(
-      serving::testing::LoopbackOptions(repo.path()));
-  client::ClientOptions client_options;
-  client_options.target =
-      absl::StrCat("127.0.0.1:", server.server->grpc_port());
-  absl::StatusOr<std::unique_ptr<client::MdfClient>> client =
-      client::MdfClient::Connect(client_options);
-  ASSERT_TRUE(client.ok()) << client.status();
+  ServedCellModel served(config);
+  ASSERT_NE(served.client, nullptr);
 
   auto run = [&](bool raw, uint64_t sampling_seed) {
     ClosedLoopOptions options;
@@ -195,7 +197,7 @@ TEST(ClosedLoopTest, RawCloudsExecuteTheSameActionsAsLocalPreprocessing) {
     options.raw_clouds = raw;
     CellConfig cell;
     cell.episode_seconds = 1.0;
-    ClosedLoopRunner runner(client->get(), options, cell);
+    ClosedLoopRunner runner(served.client.get(), options, cell);
     absl::StatusOr<EpisodeResult> result = runner.RunEpisode(1003);
     EXPECT_TRUE(result.ok()) << result.status();
     return result.ok() ? *result : EpisodeResult();
@@ -208,6 +210,53 @@ TEST(ClosedLoopTest, RawCloudsExecuteTheSameActionsAsLocalPreprocessing) {
   EXPECT_EQ(raw.action_digest, local.action_digest);
   // The digest does see the actions: another sampling seed changes it.
   EXPECT_NE(run(false, 8).action_digest, local.action_digest);
+}
+
+// Switching the sampling options at first contact: below an unreachable
+// threshold nothing changes; with a threshold any motion exceeds, the
+// options change from the second frame on and so do the actions.
+TEST(ClosedLoopTest, ContactSamplingSwitchesOptionsOnceTheForceChanges) {
+  ServedCellModel served;
+  ASSERT_NE(served.client, nullptr);
+
+  auto run = [&](std::optional<int> contact_samples,
+                 double force_n) -> absl::StatusOr<EpisodeResult> {
+    ClosedLoopOptions options;
+    options.session.set_history(2);
+    options.session.set_horizon(3);
+    options.session.mutable_sampling()->set_steps(4);
+    options.session.mutable_sampling()->set_seed(7);
+    options.session.mutable_sampling()->set_num_samples(3);
+    if (contact_samples.has_value()) {
+      options.contact_sampling = options.session.sampling();
+      options.contact_sampling->set_num_samples(*contact_samples);
+      options.contact_force_n = force_n;
+    }
+    options.execute_actions = 2;
+    CellConfig cell;
+    cell.episode_seconds = 1.0;
+    ClosedLoopRunner runner(served.client.get(), options, cell);
+    return runner.RunEpisode(1003);
+  };
+  const absl::StatusOr<EpisodeResult> base = run(std::nullopt, 0.0);
+  ASSERT_TRUE(base.ok()) << base.status();
+  EXPECT_EQ(base->contact_step, -1);
+
+  const absl::StatusOr<EpisodeResult> never = run(1, 1e6);
+  ASSERT_TRUE(never.ok()) << never.status();
+  EXPECT_EQ(never->contact_step, -1);
+  EXPECT_EQ(never->action_digest, base->action_digest);
+
+  const absl::StatusOr<EpisodeResult> at_once = run(1, 1e-9);
+  ASSERT_TRUE(at_once.ok()) << at_once.status();
+  EXPECT_EQ(at_once->contact_step, 1);  // Frame 0 is the tare.
+  EXPECT_NE(at_once->action_digest, base->action_digest);
+
+  // The server validates the new options; the episode fails with its error.
+  const absl::StatusOr<EpisodeResult> bad = run(65, 1e-9);
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(bad.status().message()),
+              ::testing::HasSubstr("sampling.num_samples"));
 }
 
 TEST(ClosedLoopTest, RawCloudsCannotBeCorrupted) {
