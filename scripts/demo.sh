@@ -5,6 +5,11 @@
 # server with SIGTERM (graceful drain).
 #
 # Usage: scripts/demo.sh [--episodes N] [--seed S] [extra mdf_sim_client flags]
+# The robot asks for consensus sampling (8 samples per chunk) until its wrist
+# force senses the first contact, then for one sample per chunk
+# (RESULTS.md, session 11); extra flags override that: --num_samples=0
+# --contact_num_samples=-1 for one sample throughout (needed with
+# --absent=wrench: the switch senses contact with the wrist F/T sensor).
 # Env:   MDF_BUILD_DIR (default build), MDF_DEMO_PORT (default 50061),
 #        MDF_DEMO_MODEL (default peg_insert; any model under models/)
 set -euo pipefail
@@ -62,6 +67,7 @@ echo "demo: server SERVING on 127.0.0.1:$port (metrics on :$metrics_port)"
 
 "$build_dir/sim_client/mdf_sim_client" --server="127.0.0.1:$port" \
   --episodes="$episodes" --seed="$seed" \
+  --num_samples=8 --contact_num_samples=1 \
   --report="$build_dir/demo_report.json" "${extra[@]}"
 echo "demo: report in $build_dir/demo_report.json"
 

@@ -559,9 +559,18 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
   if (options_.execute_actions < 1) {
     return absl::InvalidArgumentError("execute_actions must be >= 1");
   }
-  if (options_.contact_sampling.has_value() &&
-      !(options_.contact_force_n > 0.0)) {
-    return absl::InvalidArgumentError("contact_force_n must be > 0");
+  if (options_.contact_sampling.has_value()) {
+    if (!(options_.contact_force_n > 0.0)) {
+      return absl::InvalidArgumentError("contact_force_n must be > 0");
+    }
+    // Contact is sensed with the wrist F/T sensor, which this robot lacks.
+    for (const std::string& m : options_.session.absent_modalities()) {
+      if (m == "wrench") {
+        return absl::InvalidArgumentError(
+            "contact sampling senses contact with the wrist F/T sensor; the "
+            "session declares 'wrench' absent");
+      }
+    }
   }
   if (options_.raw_clouds && Corrupts(options_.corruption)) {
     return absl::InvalidArgumentError(

@@ -119,6 +119,7 @@ struct ClosedLoopOptions {
   // (ControlRequest.sampling) before its next decision frame: e.g.
   // consensus sampling while approaching (session.sampling.num_samples) and
   // one sample in contact, where the search needs the spread between chunks.
+  // Needs the F/T sensor: not with "wrench" in session.absent_modalities.
   std::optional<mdf::v1::SamplingOptions> contact_sampling;
   double contact_force_n = 3.0;  // N, > 0
 };

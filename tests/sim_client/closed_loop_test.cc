@@ -257,6 +257,16 @@ TEST(ClosedLoopTest, ContactSamplingSwitchesOptionsOnceTheForceChanges) {
   EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(std::string(bad.status().message()),
               ::testing::HasSubstr("sampling.num_samples"));
+
+  // A robot without the F/T sensor cannot sense contact this way.
+  ClosedLoopOptions no_wrench;
+  no_wrench.contact_sampling = mdf::v1::SamplingOptions();
+  no_wrench.session.add_absent_modalities("wrench");
+  ClosedLoopRunner runner(served.client.get(), no_wrench);
+  const absl::StatusOr<EpisodeResult> refused = runner.RunEpisode(1003);
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(refused.status().message()),
+              ::testing::HasSubstr("'wrench' absent"));
 }
 
 TEST(ClosedLoopTest, RawCloudsCannotBeCorrupted) {
