@@ -8,6 +8,7 @@
 #include <map>
 #include <utility>
 
+#include "absl/algorithm/container.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "common/logging.h"
@@ -318,27 +319,34 @@ class ClosedLoopRunner::Episode {
   bool alert_pending_ = false;
   bool reacting_ = false;
   bool stopped_ = false;
-  // Contact detection for options_.contact_sampling.
-  bool have_tare_ = false;
+  // Contact detection for options_.contact_sampling (tared at frame 1).
   Eigen::Vector3d force_tare_ = Eigen::Vector3d::Zero();
   bool sampling_switched_ = false;
 };
+
+namespace {
+
+// The status of a stream whose write failed: the server's, if it ended it.
+absl::Status BrokenStreamStatus(client::ControlStream& stream) {
+  const absl::Status closed = stream.Close();
+  return closed.ok() ? absl::InternalError("stream closed while sending")
+                     : closed;
+}
+
+}  // namespace
 
 absl::StatusOr<uint64_t> ClosedLoopRunner::Episode::SendFrame(bool decision) {
   MDF_ASSIGN_OR_RETURN(const Observation obs, cell_->Observe());
   if (options_.contact_sampling.has_value() && !sampling_switched_) {
     const Eigen::Vector3d force = obs.wrench.head<3>();
-    if (!have_tare_) {
+    if (frame_seq_ == 0) {
       force_tare_ = force;
-      have_tare_ = true;
     } else if ((force - force_tare_).norm() > options_.contact_force_n) {
       result_.contact_step = cell_->step_count();
       sampling_switched_ = true;
       // Before this frame, so the chunk for it already uses the new options.
       if (!stream_->UpdateSampling(*options_.contact_sampling)) {
-        const absl::Status closed = stream_->Close();
-        return closed.ok() ? absl::InternalError("stream closed while sending")
-                           : closed;
+        return BrokenStreamStatus(*stream_);
       }
     }
   }
@@ -352,9 +360,7 @@ absl::StatusOr<uint64_t> ClosedLoopRunner::Episode::SendFrame(bool decision) {
   sent_[seq] = Clock::now();
   // Intermediate frames are history-only: the server samples no chunk.
   if (!(decision ? stream_->Send(frame) : stream_->SendHistoryOnly(frame))) {
-    const absl::Status closed = stream_->Close();
-    return closed.ok() ? absl::InternalError("stream closed while sending")
-                       : closed;
+    return BrokenStreamStatus(*stream_);
   }
   return seq;
 }
@@ -564,12 +570,10 @@ absl::StatusOr<EpisodeResult> ClosedLoopRunner::RunEpisode(uint64_t seed) {
       return absl::InvalidArgumentError("contact_force_n must be > 0");
     }
     // Contact is sensed with the wrist F/T sensor, which this robot lacks.
-    for (const std::string& m : options_.session.absent_modalities()) {
-      if (m == "wrench") {
-        return absl::InvalidArgumentError(
-            "contact sampling senses contact with the wrist F/T sensor; the "
-            "session declares 'wrench' absent");
-      }
+    if (absl::c_linear_search(options_.session.absent_modalities(), "wrench")) {
+      return absl::InvalidArgumentError(
+          "contact sampling senses contact with the wrist F/T sensor; the "
+          "session declares 'wrench' absent");
     }
   }
   if (options_.raw_clouds && Corrupts(options_.corruption)) {
