@@ -95,13 +95,18 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
                                ? std::vector<int32_t>(size_t(T) * M, 0)
                                : std::move(spec.condition_levels);
   job->target_dim_.assign(td, 0);
+  // Which dims each noise block is used at (NormalRng::FillWhere skips the
+  // rest; the draws stay those of the header's order).
+  std::vector<uint8_t> discard_dim(td, 0), noised_condition_dim(td, 0);
   for (int t = 0; t < T; ++t) {
     for (int m = 0; m < M; ++m) {
       const CellRole role = spec.roles[t * M + m];
       for (int j = 0; j < job->dims_[m]; ++j) {
         const size_t i = size_t(t) * D + job->offsets_[m] + j;
         if (role == CellRole::kTarget) job->target_dim_[i] = 1;
+        if (role == CellRole::kDiscard) discard_dim[i] = 1;
         if (role != CellRole::kCondition) continue;
+        noised_condition_dim[i] = job->condition_levels_[t * M + m] > 0;
         if (!std::isfinite(spec.values[i])) {
           return Invalid(absl::StrCat("values[", i, "]"),
                          absl::StrCat("condition cell (t=", t, ", m=",
@@ -119,11 +124,11 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
   for (int n = 0; n < spec.num_samples; ++n) {
     Chain& chain = job->chains_[n];
     chain.rng = NormalRng(spec.seed + uint64_t(n) * kChainSeedStep);
-    chain.rng.Fill(init);
-    chain.rng.Fill(discard);
+    chain.rng.FillWhere(init, job->target_dim_);
+    chain.rng.FillWhere(discard, discard_dim);
     if (any_noised_condition) {
       cond_noise.resize(td);
-      chain.rng.Fill(cond_noise);
+      chain.rng.FillWhere(cond_noise, noised_condition_dim);
       if (n == 0 && !spec.condition_noise.empty()) {
         cond_noise = spec.condition_noise;
       }
@@ -208,7 +213,7 @@ void DdimSampleJob::Advance(std::span<const float* const> eps) {
   for (size_t n = 0; n < chains_.size(); ++n) {
     const float* e = eps[n];
     std::vector<float>& x = chains_[n].x;
-    if (eta_ > 0) chains_[n].rng.Fill(z_);
+    if (eta_ > 0) chains_[n].rng.FillWhere(z_, target_dim_);
     for (size_t i = 0; i < x.size(); ++i) {
       if (!target_dim_[i]) continue;  // Condition/discard: never touched.
       const double x0 = (x[i] - sqrt_1mab * e[i]) / sqrt_ab;

@@ -30,7 +30,9 @@
 // order: a [T, D] block for target initialisation (only target dims used),
 // a [T, D] block for discard cells (only discard dims used), then — only if
 // some condition level is > 0 — a [T, D] block ε for the noised condition
-// cells, then — only if eta > 0 — one [T, D] block z per step. Parity hooks:
+// cells, then — only if eta > 0 — one [T, D] block z per step (only target
+// dims used). Unused entries are drawn but not computed
+// (NormalRng::FillWhere), so the stream is that of full blocks. Parity hooks:
 // `initial_noise`, `discard_noise` and `condition_noise`, when non-empty,
 // replace their blocks (the RNG draws them anyway so the η noise stream
 // does not depend on the hooks).

@@ -79,6 +79,36 @@ bool WantsDecode(const Request&) {
   return false;
 }
 
+// Whether building the request's job is only validation and normalization
+// (no point cloud to encode), so it may run on the gRPC thread that received
+// the request: that saves a hop through the worker pool, about 0.1-0.3 ms of
+// wake-up on two shared cores (SERVING.md "Benchmarks"). Point-cloud encoding
+// is engine work and stays off gRPC's threads; so does ScoreAnomaly, whose job
+// draws all of its ε up front.
+bool CarriesClouds(
+    const google::protobuf::RepeatedPtrField<mdf::v1::Frame>& f) {
+  for (const mdf::v1::Frame& frame : f) {
+    if (frame.has_pcd_partial() || frame.has_pcd_full()) return true;
+  }
+  return false;
+}
+bool BuildsInline(const mdf::v1::SampleActionsRequest& r) {
+  return !CarriesClouds(r.history());
+}
+bool BuildsInline(const mdf::v1::PredictFutureRequest& r) {
+  return !CarriesClouds(r.history());
+}
+bool BuildsInline(const mdf::v1::EstimateStateRequest& r) {
+  return !CarriesClouds(r.frames());
+}
+bool BuildsInline(const mdf::v1::SampleRequest& r) {
+  return !CarriesClouds(r.frames());
+}
+template <typename Request>
+bool BuildsInline(const Request&) {
+  return false;
+}
+
 template <typename Response>
 void SetTiming(Response* response, const JobTiming& timing) {
   response->set_queue_seconds(timing.queue_seconds);
@@ -104,9 +134,9 @@ void ServingCore::RunSample(const Request* request, Response* response,
         absl::MutexLock lock(&calls_mu_);
         --active_calls_;
       });
-  pool_->Schedule([this, request, response, context = std::move(context),
-                   build = std::move(build), fill = std::move(fill),
-                   finish]() mutable {
+  auto submit = [this, request, response, context = std::move(context),
+                 build = std::move(build), fill = std::move(fill),
+                 finish]() mutable {
     absl::StatusOr<std::shared_ptr<const ServedModel>> served = Acquire();
     absl::Status status = served.ok() ? CheckAlive(context) : served.status();
     if (!status.ok()) {
@@ -148,7 +178,12 @@ void ServingCore::RunSample(const Request* request, Response* response,
           }
         });
     if (!status.ok()) std::move (*finish)(std::move(status));
-  });
+  };
+  if (BuildsInline(*request)) {
+    submit();
+  } else {
+    pool_->Schedule(std::move(submit));
+  }
 }
 
 namespace {

@@ -2,9 +2,12 @@
 // (STYLE.md §1). A call is: pick the served model version, validate and
 // encode the request (request_builder.h), create the engine job, submit it to
 // the continuous-batching Scheduler, and build the response when it finishes.
-// All CPU work runs on the core's worker pool and engine threads, never on the
-// caller's (gRPC) thread: every method returns at once and reports through
-// `done`, exactly once, on a worker thread.
+// Engine work (point-cloud encoding, denoising, decoding) runs on the core's
+// worker pool and engine threads, never on the caller's (gRPC) thread. A
+// request without point clouds is validated and submitted on the caller's
+// thread (microseconds; it saves a pool hop), so `done` may run there before
+// the method returns when such a request is rejected; otherwise every method
+// returns at once. `done` runs exactly once.
 //
 // Thread-safety: all methods are thread-safe. `request` and `response` must
 // stay valid until `done` runs (gRPC keeps them until Finish).

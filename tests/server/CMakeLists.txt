@@ -17,6 +17,11 @@ mdf_add_test(monitor_test
   DEPS mdf::mdf_serving mdf::mdf_common_testing
   LABELS unit)
 
+mdf_add_test(serving_core_test
+  SOURCES serving_core_test.cc
+  DEPS mdf::mdf_serving mdf::mdf_common_testing
+  LABELS unit)
+
 mdf_add_test(request_builder_test
   SOURCES request_builder_test.cc
   DEPS mdf::mdf_serving mdf::mdf_common_testing
