@@ -5,6 +5,19 @@
 #include <numbers>
 
 namespace mdf {
+namespace {
+
+// Box-Muller's radius and angle of a pair of uniforms. One function for the
+// pair computed at once and for a sin half computed later, so both give the
+// same bits.
+struct Polar {
+  double r, theta;
+};
+Polar ToPolar(double u1, double u2) {
+  return {std::sqrt(-2.0 * std::log(u1)), 2.0 * std::numbers::pi * u2};
+}
+
+}  // namespace
 
 float NormalRng::Next() { return Draw(/*needed=*/true); }
 
@@ -12,12 +25,9 @@ float NormalRng::Draw(bool needed) {
   if (has_spare_) {
     has_spare_ = false;
     if (!needed) return 0.0f;
-    if (!spare_ready_) {
-      // The cos half was skipped: the same expressions as below, so the same
-      // bits as if the pair had been computed together.
-      const double r = std::sqrt(-2.0 * std::log(spare_u1_));
-      const double theta = 2.0 * std::numbers::pi * spare_u2_;
-      spare_ = r * std::sin(theta);
+    if (!spare_ready_) {  // The cos half was skipped.
+      const Polar p = ToPolar(spare_u1_, spare_u2_);
+      spare_ = p.r * std::sin(p.theta);
     }
     return static_cast<float>(spare_);
   }
@@ -32,11 +42,10 @@ float NormalRng::Draw(bool needed) {
     spare_u2_ = u2;
     return 0.0f;
   }
-  const double r = std::sqrt(-2.0 * std::log(u1));
-  const double theta = 2.0 * std::numbers::pi * u2;
-  spare_ = r * std::sin(theta);
+  const Polar p = ToPolar(u1, u2);
+  spare_ = p.r * std::sin(p.theta);
   spare_ready_ = true;
-  return static_cast<float>(r * std::cos(theta));
+  return static_cast<float>(p.r * std::cos(p.theta));
 }
 
 void NormalRng::Fill(std::span<float> out) {

@@ -112,7 +112,7 @@ absl::StatusOr<std::unique_ptr<DdimSampleJob>> DdimSampleJob::Create(
                          absl::StrCat("condition cell (t=", t, ", m=",
                                       c.modalities[m].name, ") is not finite"));
         }
-        if (job->condition_levels_[t * M + m] > 0) {
+        if (noised_condition_dim[i]) {
           job->noised_clean_.emplace_back(i, spec.values[i]);
         }
       }

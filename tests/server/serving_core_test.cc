@@ -1,6 +1,6 @@
 // ServingCore without gRPC: where a request is built (serving_core.h): a
 // request without point clouds on the caller's thread, one with clouds on the
-// worker pool; both paths give the same answers.
+// worker pool; the inline path still samples on the engine, repeatably.
 #include "server/serving_core.h"
 
 #include <atomic>
