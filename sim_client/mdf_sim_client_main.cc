@@ -9,7 +9,7 @@
 //   # 200 ms of server latency charged to the robot, reproducibly:
 //   mdf_sim_client --clock=injected --latency_ms=200 --latency_jitter_ms=50
 //
-// Seed splits: --split=dev runs seeds from 1000 (1000-1049, for development
+// Seed splits: --split=dev runs seeds from 1000 (1000-1999, for development
 // and studies), --split=test from 7000 (7000-7999, reserved for final
 // numbers); every report records the split, the served model's sha256 and
 // all flags.
@@ -46,7 +46,7 @@ ABSL_FLAG(std::optional<uint64_t>, seed, std::nullopt,
           "demonstrations use seeds below 1000 by convention); unset = the "
           "first seed of --split (1000 without one)");
 ABSL_FLAG(std::string, split, "",
-          "seed split: dev (seeds 1000-1049: development, studies) or test "
+          "seed split: dev (seeds 1000-1999: development, studies) or test "
           "(7000-7999: reserved for final numbers); the episodes' seeds "
           "must lie in it. Empty = no check; the summary still says which "
           "split the seeds are in");
@@ -169,7 +169,7 @@ struct SeedSplit {
 };
 // dev: the seeds every study so far used; test: reserved for final numbers
 // (no script, demo or training set uses 7000-7999).
-constexpr SeedSplit kSplits[] = {{"dev", 1000, 1049}, {"test", 7000, 7999}};
+constexpr SeedSplit kSplits[] = {{"dev", 1000, 1999}, {"test", 7000, 7999}};
 
 // The split seeds [first, last] are in, or "none" ("mixed" across splits).
 std::string SplitOf(uint64_t first, uint64_t last) {
