@@ -24,13 +24,16 @@ TABLE1_ROWS = [
     ("expert", "Scripted expert (privileged state)"),
     ("mdf_policy", "MDF-Policy"),
     ("mdf_wa", "MDF-WA (world-action)"),
-    ("mdf_noisy", "MDF-Policy, noisy point cloud"),
+    ("mdf_noisy", "MDF-Policy, noisy point cloud (fresh offset per frame)"),
+    ("mdf_noisy_episode", "MDF-Policy, miscalibrated camera (one offset per "
+                          "episode)"),
     ("mdf_noisy_cond", "MDF-Policy, noisy point cloud shown at a noise "
                        "level (`condition_levels`)"),
     ("mdf_no_wrench_test", "MDF-Policy, wrench discarded at test time"),
     ("mdf_no_wrench_trained", "MDF-Policy, model trained without wrench"),
     ("mdf_no_state", "MDF-Policy without state estimation"),
     ("binary", "Binary-mask baseline (plain diffusion policy)"),
+    ("binary_v1", "Binary-mask baseline (`peg_insert_binary/1`)"),
     ("binary_noisy", "Binary-mask baseline, noisy point cloud"),
     ("binary_h2", "Binary-mask baseline, h <= 2, past actions discarded, "
                   "no `pcd_full` (`peg_insert_binary/2`)"),
