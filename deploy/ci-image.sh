@@ -65,10 +65,17 @@ if ! compgen -G "$root/models/*/*/model.safetensors" >/dev/null; then
   echo "ci-image: no bundled model yet; mounting an untrained one"
 fi
 
+# The admin token reaches the server as a mounted file, as DEPLOY.md tells
+# users to pass it (an environment variable or flag shows in `ps` and
+# `podman inspect`).
+mkdir -p "$conf_dir/secrets"
+head -c 24 /dev/urandom | od -An -tx1 | tr -d ' \n' >"$conf_dir/secrets/admin.token"
+chmod -R a+rX "$conf_dir/secrets"
 podman rm -f "$name" >/dev/null 2>&1 || true
 podman run -d --name "$name" "${mounts[@]}" \
   -p "127.0.0.1:${grpc_port}:50051" -p "127.0.0.1:${metrics_port}:9464" \
-  -e MDF_ADMIN_TOKEN=ci-admin-token \
+  -v "$conf_dir/secrets:/run/secrets:ro" \
+  -e MDF_ADMIN_TOKEN_FILE=/run/secrets/admin.token \
   -e MDF_EXTRA_FLAGS="--drain_deadline_s=${drain_s}" "$image" >/dev/null
 
 echo "ci-image: waiting for SERVING"
@@ -86,7 +93,8 @@ echo "ci-image: serving (container health: $health)"
 "$mdfctl" sample-actions --target="127.0.0.1:${grpc_port}" --steps=10
 # MdfAdmin answers only with the admin token (the image listens on 0.0.0.0
 # inside the container; the port is published on the host's loopback).
-"$mdfctl" list-models --target="127.0.0.1:${grpc_port}" --admin_token=ci-admin-token >/dev/null
+"$mdfctl" list-models --target="127.0.0.1:${grpc_port}" \
+  --admin_token_file="$conf_dir/secrets/admin.token" >/dev/null
 if "$mdfctl" list-models --target="127.0.0.1:${grpc_port}" >/dev/null 2>&1; then
   echo "ci-image: MdfAdmin answered without the admin token"; exit 1
 fi
