@@ -155,6 +155,27 @@ def history(directory):
                                 row_cells(r)) + " |")
 
 
+def sampling(directory):
+    """Success and latency vs DDIM steps and consensus chains
+    (DIR/sampling_<steps>x<chains>.json)."""
+    print("| DDIM steps | chains until contact | " + HEAD +
+          " actions skipped / chunk | steps held / episode |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    keys = [f[:-5] for f in os.listdir(directory)
+            if f.startswith("sampling_") and f.endswith(".json")
+            and "@" not in f]
+
+    def order(key):  # by steps, then chains
+        steps, chains = key[len("sampling_"):].split("x")
+        return int(steps), int(chains)
+
+    for key in sorted(keys, key=order):
+        r = load_row(row_paths(directory, key))
+        o = r["options"]
+        print("| " + " | ".join([str(o["steps"]), str(o["num_samples"])] +
+                                row_cells(r) + late_cells(r)) + " |")
+
+
 def latency(directory):
     """Success vs injected latency (DIR/latency_<ms>.json)."""
     print("| latency charged | " +
@@ -219,6 +240,7 @@ def test_split(directory):
 
 if __name__ == "__main__":
     commands = {"table1": table1, "history": history, "latency": latency,
+                "sampling": sampling,
                 "robots": robots, "test_split": test_split}
     if len(sys.argv) != 3 or sys.argv[1] not in commands:
         sys.exit(__doc__)

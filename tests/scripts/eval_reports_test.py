@@ -137,6 +137,23 @@ class ScriptsTest(unittest.TestCase):
         self.assertTrue(lines[3].startswith("| 200 ms (injected) | 1/2 |"))
         self.assertIn("| 2.00 | 1.0 |", lines[3])
 
+    def test_sampling_table_orders_rows_by_steps_then_chains(self):
+        for steps, chains, wins in ((50, 8, [True, True]),
+                                    (5, 8, [False, False]),
+                                    (50, 1, [True, False])):
+            r = report([1000, 1001], wins, clock="injected",
+                       steps=str(steps), num_samples=str(chains))
+            r["options"].update(steps=steps, num_samples=chains)
+            self.write(f"sampling_{steps}x{chains}.json", r)
+        out = run("results_table.py", "sampling", self.dir.name)
+        self.assertEqual(out.returncode, 0, out.stderr)
+        rows = out.stdout.splitlines()[2:]
+        self.assertEqual(len(rows), 3)
+        self.assertTrue(rows[0].startswith("| 5 | 8 | 0/2 |"), rows[0])
+        self.assertTrue(rows[1].startswith("| 50 | 1 | 1/2 |"), rows[1])
+        self.assertTrue(rows[2].startswith("| 50 | 8 | 2/2 |"), rows[2])
+        self.assertIn("| 2.00 | 1.0 |", rows[2])
+
     def test_robots_table_pools_each_rows_robots(self):
         self.write("robots_1@0.json", report([1000, 1001], [True, True]))
         self.write("robots_2@0.json", report([1000], [True]))
