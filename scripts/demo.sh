@@ -87,9 +87,12 @@ fi
 
 echo "demo: [3/4] $episodes episodes from seed $seed (15 s of simulated time" \
   "each at most, run in real time)"
+# The served configuration of the bundled peg_insert (models/README.md):
+# history 4 and horizon 6 (its policy windows had every history up to 4),
+# consensus of 8 samples until the first contact.
 "$build_dir/sim_client/mdf_sim_client" --server="127.0.0.1:$port" \
   --episodes="$episodes" --seed="$seed" --clock=measured \
-  --num_samples=8 --contact_num_samples=1 \
+  --history=4 --horizon=6 --num_samples=8 --contact_num_samples=1 \
   --report="$build_dir/demo_report.json" "${extra[@]}"
 echo "demo: report in $build_dir/demo_report.json"
 

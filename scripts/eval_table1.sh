@@ -33,6 +33,9 @@
 #       MDF_EVAL_COND_LEVEL (mdf_noisy_cond: the level at which the session
 #       shows the partial cloud, SessionOptions.condition_levels; default 200),
 #       MDF_EVAL_CLOCK (mdf_sim_client --clock; default measured),
+#       MDF_EVAL_SERVED_CONFIG (mdf_sim_client flags of the mdf_* rows that
+#       serve the newest peg_insert; default "--history=4 --horizon=6", its
+#       served configuration; "--history=2 --horizon=8" for versions up to /8),
 #       MDF_EVAL_SAMPLING (mdf_sim_client flags for every served row; default
 #       "--num_samples=8 --contact_num_samples=1 --sampling_seed=1", the
 #       demo's sampling)
@@ -47,6 +50,8 @@ cond_level="${MDF_EVAL_COND_LEVEL:-200}"
 read -ra sampling <<<"${MDF_EVAL_SAMPLING---num_samples=8 --contact_num_samples=1 --sampling_seed=1}"
 clock="${MDF_EVAL_CLOCK:-measured}"
 h8=(--history=8 --horizon=2 --execute=2)  # t_max 10: h 8 leaves H 2.
+# The served peg_insert's configuration (models/README.md, scripts/demo.sh).
+read -ra served <<<"${MDF_EVAL_SERVED_CONFIG:---history=4 --horizon=6}"
 episodes=50
 split=dev
 seed=""
@@ -102,16 +107,16 @@ for row in "${selected[@]}"; do
       "$build/sim_client/mdf_sim_client" --policy=expert --split="$split" \
         --episodes="$episodes" --seed="$seed" --report="$out/expert.json" \
         --log_level=warn | tail -n 1 ;;
-    mdf_policy) run "$row" peg_insert ;;
-    mdf_wa) run "$row" peg_insert --mode=world_action ;;
-    mdf_noisy) run "$row" peg_insert --pcd_translate_m="$noise" ;;
-    mdf_noisy_episode) run "$row" peg_insert --pcd_episode_offset_m="$noise" ;;
+    mdf_policy) run "$row" peg_insert "${served[@]}" ;;
+    mdf_wa) run "$row" peg_insert "${served[@]}" --mode=world_action ;;
+    mdf_noisy) run "$row" peg_insert "${served[@]}" --pcd_translate_m="$noise" ;;
+    mdf_noisy_episode) run "$row" peg_insert "${served[@]}" --pcd_episode_offset_m="$noise" ;;
     mdf_noisy_cond)
       run "$row" peg_insert --pcd_translate_m="$noise" \
         --condition_levels=pcd_partial="$cond_level" ;;
-    mdf_no_wrench_test) run "$row" peg_insert --absent=wrench ;;
+    mdf_no_wrench_test) run "$row" peg_insert "${served[@]}" --absent=wrench ;;
     mdf_no_wrench_trained) run "$row" peg_insert_no_wrench ;;
-    mdf_no_state) run "$row" peg_insert --estimate_state=false ;;
+    mdf_no_state) run "$row" peg_insert "${served[@]}" --estimate_state=false ;;
     binary) run "$row" peg_insert_binary --estimate_state=false ;;
     binary_v1) run "$row" peg_insert_binary:1 --estimate_state=false ;;
     binary_noisy)
