@@ -417,7 +417,7 @@ MdfAdminImpl::MdfAdminImpl(ServiceOptions options, ModelManager* manager,
             // pool. A failed load is reported in the status list, not as an
             // RPC error: the old version keeps serving and the reload call
             // itself worked.
-            core_->pool().Schedule([this, done = std::move(done)]() mutable {
+            core_->Post([this, done = std::move(done)]() mutable {
               manager_->Reload(/*retry_failed=*/true).IgnoreError();
               std::move(done)(absl::OkStatus());
             });

@@ -332,26 +332,20 @@ void SessionMonitor::StartNext() {
       return;
     }
     std::shared_ptr<AnomalyJob> shared = std::move(*job);
-    JobControl control;
-    control.is_cancelled = closed_;
-    auto self = shared_from_this();
-    auto pending = std::make_shared<Pending>(std::move(next));
-    absl::Status submitted = core_->scheduler().Submit(
-        served_->model, shared, std::move(control),
-        [self, shared, pending](absl::Status status, const JobTiming&) {
-          // Off the engine thread, like a session's chunks.
-          self->core_->pool().Schedule([self, status, shared, pending] {
-            self->OnScored(status, shared, *pending);
-          });
-        });
-    if (submitted.ok()) return;  // OnScored continues the pipeline.
-    absl::MutexLock lock(&mu_);
-    CountUnscored(1);  // Overload or drain: this frame goes unscored.
-    if (submitted.code() != absl::StatusCode::kResourceExhausted) {
-      queue_.clear();
-      running_ = false;
-      break;
-    }
+    EngineWork work;
+    work.served = served_;
+    work.build = [shared](const std::shared_ptr<const ServedModel>&)
+        -> absl::StatusOr<std::shared_ptr<EngineJob>> { return shared; };
+    work.build_inline = true;  // Built above.
+    work.is_cancelled = closed_;
+    work.continue_on = ContinueOn::kPool;  // Like a session's chunks.
+    work.then = [self = shared_from_this(), shared, pending = std::move(next)](
+                    absl::Status status, const JobTiming&) {
+      self->OnScored(std::move(status), shared, pending);
+    };
+    // OnScored continues the pipeline (also when the job is refused).
+    core_->RunJob(std::move(work));
+    return;
   }
   if (on_idle_) on_idle_();
 }
@@ -359,13 +353,24 @@ void SessionMonitor::StartNext() {
 void SessionMonitor::OnScored(absl::Status status,
                               std::shared_ptr<AnomalyJob> job,
                               const Pending& pending) {
+  if (status.code() == absl::StatusCode::kResourceExhausted) {
+    {
+      absl::MutexLock lock(&mu_);
+      CountUnscored(1);  // Overload: this frame goes unscored.
+    }
+    StartNext();
+    return;
+  }
   if (!status.ok() || closed_()) {
     {
       absl::MutexLock lock(&mu_);
       queue_.clear();
       running_ = false;
     }
-    if (!status.ok() && status.code() != absl::StatusCode::kCancelled) {
+    if (status.code() == absl::StatusCode::kUnavailable) {
+      absl::MutexLock lock(&mu_);
+      CountUnscored(1);  // Draining or stopping: the pipeline ends here.
+    } else if (!status.ok() && status.code() != absl::StatusCode::kCancelled) {
       spdlog::warn("monitor: scoring failed: {}", status.ToString());
     }
     if (on_idle_) on_idle_();

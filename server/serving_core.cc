@@ -1,5 +1,6 @@
 #include "server/serving_core.h"
 
+#include <type_traits>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -18,7 +19,17 @@ ServingCore::ServingCore(ServingCoreOptions options, ModelManager* manager,
       scheduler_(std::make_unique<Scheduler>(options.scheduler, metrics)) {}
 
 ServingCore::~ServingCore() {
-  draining_ = true;
+  {
+    absl::MutexLock lock(&jobs_mu_);
+    draining_ = true;
+    stopping_ = true;
+    // Stopped jobs end within an engine step; their continuations still need
+    // the scheduler and the pool, so both outlive the last of them.
+    auto idle = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(jobs_mu_) {
+      return jobs_ == 0;
+    };
+    jobs_mu_.Await(absl::Condition(&idle));
+  }
   scheduler_.reset();
   pool_.reset();
 }
@@ -45,27 +56,130 @@ absl::Status ServingCore::GetModelInfo(
 }
 
 bool ServingCore::Drain(absl::Time deadline) {
+  absl::MutexLock lock(&jobs_mu_);
   draining_ = true;
-  absl::MutexLock lock(&calls_mu_);
-  auto idle = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(calls_mu_) {
-    return active_calls_ == 0;
+  auto idle = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(jobs_mu_) {
+    return jobs_ == 0;
   };
-  return calls_mu_.AwaitWithDeadline(absl::Condition(&idle), deadline);
+  if (jobs_mu_.AwaitWithDeadline(absl::Condition(&idle), deadline)) {
+    return true;
+  }
+  // What is left is stopped at its next engine step, so the process can stop
+  // at its deadline instead of waiting for the longest sample.
+  stopping_ = true;
+  return false;
+}
+
+int ServingCore::jobs_in_flight() const {
+  absl::MutexLock lock(&jobs_mu_);
+  return jobs_;
+}
+
+int ServingCore::max_batch_windows() const {
+  return scheduler_->options().max_batch_windows;
+}
+
+void ServingCore::Post(absl::AnyInvocable<void() &&> fn) {
+  pool_->Schedule(std::move(fn));
+}
+
+void ServingCore::Finish(EngineWork& work, absl::Status status,
+                         const JobTiming& timing) {
+  std::move(work.then)(std::move(status), timing);
+  absl::MutexLock lock(&jobs_mu_);
+  --jobs_;
 }
 
 namespace {
 
-absl::Status CheckAlive(const CallContext& context) {
-  if (context.is_cancelled && context.is_cancelled()) {
+absl::Status ShuttingDown() {
+  return absl::UnavailableError("server is shutting down; retry");
+}
+
+// Why work must not start on the engine, if it must not.
+absl::Status CheckAlive(const EngineWork& work, bool stopping) {
+  if (stopping) return ShuttingDown();
+  if (work.is_cancelled && work.is_cancelled()) {
     return absl::CancelledError("request cancelled");
   }
-  if (absl::Now() >= context.deadline) {
+  if (absl::Now() >= work.deadline) {
     return absl::DeadlineExceededError(
-        "deadline exceeded before the engine "
-        "started");
+        "deadline exceeded before the engine started");
   }
   return absl::OkStatus();
 }
+
+}  // namespace
+
+void ServingCore::RunJob(EngineWork work) {
+  bool admitted = false;
+  {
+    // Under the lock Drain sets draining_ with: nothing is admitted after
+    // Drain saw the count.
+    absl::MutexLock lock(&jobs_mu_);
+    if (!draining_.load()) {
+      ++jobs_;
+      admitted = true;
+    }
+  }
+  if (!admitted) {
+    std::move(work.then)(
+        absl::UnavailableError("server is draining; retry elsewhere"),
+        JobTiming{});
+    return;
+  }
+  auto shared = std::make_shared<EngineWork>(std::move(work));
+  if (shared->build_inline) {
+    BuildAndSubmit(std::move(shared));
+  } else {
+    pool_->Schedule(
+        [this, shared]() mutable { BuildAndSubmit(std::move(shared)); });
+  }
+}
+
+void ServingCore::BuildAndSubmit(std::shared_ptr<EngineWork> work) {
+  auto fail = [this, &work](absl::Status status) {
+    Finish(*work, std::move(status), JobTiming{});
+  };
+  std::shared_ptr<const ServedModel> served = work->served;
+  if (served == nullptr) served = manager_->current();
+  if (served == nullptr) {
+    fail(absl::UnavailableError("no model is loaded yet; retry later"));
+    return;
+  }
+  if (absl::Status alive = CheckAlive(*work, stopping_.load()); !alive.ok()) {
+    fail(std::move(alive));
+    return;
+  }
+  absl::StatusOr<std::shared_ptr<EngineJob>> job =
+      std::move(work->build)(served);
+  if (!job.ok()) {
+    fail(job.status());
+    return;
+  }
+  JobControl control;
+  control.deadline = work->deadline;
+  control.is_cancelled = [this, is_cancelled = work->is_cancelled] {
+    return stopping_.load() || (is_cancelled && is_cancelled());
+  };
+  absl::Status submitted = scheduler_->Submit(
+      served->model, *std::move(job), std::move(control),
+      [this, work](absl::Status status, const JobTiming& timing) {
+        if (status.code() == absl::StatusCode::kCancelled && stopping_) {
+          status = ShuttingDown();  // The core stopped it, not the caller.
+        }
+        if (work->continue_on == ContinueOn::kEngineThread) {
+          Finish(*work, std::move(status), timing);
+          return;
+        }
+        pool_->Schedule([this, work, status = std::move(status), timing] {
+          Finish(*work, status, timing);
+        });
+      });
+  if (!submitted.ok()) fail(std::move(submitted));
+}
+
+namespace {
 
 bool WantsDecode(const mdf::v1::PredictFutureRequest& r) {
   return r.decode_clouds();
@@ -123,67 +237,42 @@ template <typename Request, typename Response, typename Build, typename Fill>
 void ServingCore::RunSample(const Request* request, Response* response,
                             CallContext context, DoneCallback done, Build build,
                             Fill fill) {
-  {
-    absl::MutexLock lock(&calls_mu_);
-    ++active_calls_;
-  }
-  // Wraps `done` so the call is counted out exactly when it reports.
-  auto finish = std::make_shared<DoneCallback>(
-      [this, done = std::move(done)](absl::Status status) mutable {
-        std::move(done)(std::move(status));
-        absl::MutexLock lock(&calls_mu_);
-        --active_calls_;
-      });
-  auto submit = [this, request, response, context = std::move(context),
-                 build = std::move(build), fill = std::move(fill),
-                 finish]() mutable {
-    absl::StatusOr<std::shared_ptr<const ServedModel>> served = Acquire();
-    absl::Status status = served.ok() ? CheckAlive(context) : served.status();
-    if (!status.ok()) {
-      std::move (*finish)(status);
-      return;
-    }
-    auto job = build(**served, *request);
-    if (!job.ok()) {
-      std::move (*finish)(job.status());
-      return;
-    }
-    std::shared_ptr<typename decltype(job)::value_type::element_type> shared =
-        std::move(*job);
-    JobControl control;
-    control.deadline = context.deadline;
-    control.is_cancelled = context.is_cancelled;
-    std::shared_ptr<const ServedModel> model = *served;
-    status = scheduler_->Submit(
-        model->model, shared, std::move(control),
-        [this, model, shared, request, response, fill = std::move(fill),
-         finish](absl::Status status, const JobTiming& timing) mutable {
-          if (!status.ok()) {
-            std::move (*finish)(std::move(status));
-            return;
-          }
-          auto respond = [model, shared, request, response,
-                          fill = std::move(fill), finish, timing]() mutable {
-            absl::Status s = fill(*model, *request, *shared, response);
-            if (s.ok()) SetTiming(response, timing);
-            std::move (*finish)(std::move(s));
-          };
-          // Denormalizing a few cells is microseconds: done right here,
-          // saving a thread hop. Decoding point clouds is engine work: off
-          // the engine thread so the batch keeps moving.
-          if (WantsDecode(*request)) {
-            pool_->Schedule(std::move(respond));
-          } else {
-            respond();
-          }
-        });
-    if (!status.ok()) std::move (*finish)(std::move(status));
+  using Job =
+      typename std::invoke_result_t<Build, const ServedModel&,
+                                    const Request&>::value_type::element_type;
+  // What the response needs of the build: the version and the concrete job.
+  struct Built {
+    std::shared_ptr<const ServedModel> served;
+    std::shared_ptr<Job> job;
   };
-  if (BuildsInline(*request)) {
-    submit();
-  } else {
-    pool_->Schedule(std::move(submit));
-  }
+  auto built = std::make_shared<Built>();
+  EngineWork work;
+  work.deadline = context.deadline;
+  work.is_cancelled = std::move(context.is_cancelled);
+  work.build_inline = BuildsInline(*request);
+  // Denormalizing a few cells is microseconds: done right on the engine
+  // thread, saving a thread hop. Decoding point clouds is engine work: off
+  // the engine thread so the batch keeps moving.
+  work.continue_on =
+      WantsDecode(*request) ? ContinueOn::kPool : ContinueOn::kEngineThread;
+  work.build = [request, built, build = std::move(build)](
+                   const std::shared_ptr<const ServedModel>& served) mutable
+      -> absl::StatusOr<std::shared_ptr<EngineJob>> {
+    MDF_ASSIGN_OR_RETURN(std::unique_ptr<Job> job, build(*served, *request));
+    built->served = served;
+    built->job = std::move(job);
+    return std::shared_ptr<EngineJob>(built->job);
+  };
+  work.then = [request, response, built, fill = std::move(fill),
+               done = std::move(done)](absl::Status status,
+                                       const JobTiming& timing) mutable {
+    if (status.ok()) {
+      status = fill(*built->served, *request, *built->job, response);
+      if (status.ok()) SetTiming(response, timing);
+    }
+    std::move(done)(std::move(status));
+  };
+  RunJob(std::move(work));
 }
 
 namespace {

@@ -87,11 +87,10 @@ absl::StatusOr<std::shared_ptr<ControlSession>> ControlSession::Open(
   std::optional<MonitorSettings> monitoring;
   if (options.has_monitoring()) {
     MDF_ASSIGN_OR_RETURN(
-        monitoring,
-        ResolveMonitoring(*served->model, options.monitoring(),
-                          options.history(), Unobserved(rules),
-                          core->scheduler().options().max_batch_windows,
-                          sampling.seed ^ 0x6D6F6E69746F72ull));
+        monitoring, ResolveMonitoring(*served->model, options.monitoring(),
+                                      options.history(), Unobserved(rules),
+                                      core->max_batch_windows(),
+                                      sampling.seed ^ 0x6D6F6E69746F72ull));
   }
 
   std::shared_ptr<ControlSession> session(new ControlSession(
@@ -178,7 +177,7 @@ void ControlSession::OnFrame(mdf::v1::Frame frame, absl::Time arrival,
     if (!busy_) busy_ = start = true;
   }
   if (start) {
-    core_->pool().Schedule([self = shared_from_this()] { self->Process(); });
+    core_->Post([self = shared_from_this()] { self->Process(); });
   }
 }
 
@@ -348,32 +347,24 @@ void ControlSession::Process() {
     return;
   }
   std::shared_ptr<DdimSampleJob> shared = std::move(*job);
-  JobControl control;
-  control.is_cancelled = [self = weak_from_this()] {
+  EngineWork work;
+  work.served = served_;
+  work.build = [shared](const std::shared_ptr<const ServedModel>&)
+      -> absl::StatusOr<std::shared_ptr<EngineJob>> { return shared; };
+  work.build_inline = true;  // Built above, on this pool thread.
+  work.is_cancelled = [self = weak_from_this()] {
     std::shared_ptr<ControlSession> s = self.lock();
     return s == nullptr || s->closed();
   };
-  EncodedFrame newest = window.back();
-  absl::Status submitted = core_->scheduler().Submit(
-      served_->model, shared, std::move(control),
-      [self = shared_from_this(), shared, newest = std::move(newest), arrival,
-       skipped](absl::Status status, const JobTiming&) mutable {
-        // Off the engine thread: build and send the chunk on the pool.
-        ServingCore* core = self->core_;
-        core->pool().Schedule([self = std::move(self), status, shared,
-                               newest = std::move(newest), arrival,
-                               skipped]() mutable {
-          self->OnSampled(std::move(status), std::move(shared), newest, arrival,
-                          skipped);
-        });
-      });
-  if (submitted.code() == absl::StatusCode::kResourceExhausted) {
-    // Overload: drop this frame; the next one retries.
-    spdlog::warn("session {}: {}", id_, std::string(submitted.message()));
-    Process();
-    return;
-  }
-  if (!submitted.ok()) End(std::move(submitted), "error");
+  // Building and sending the chunk happen off the engine thread.
+  work.continue_on = ContinueOn::kPool;
+  work.then = [self = shared_from_this(), shared,
+               newest = std::move(window.back()), arrival,
+               skipped](absl::Status status, const JobTiming&) mutable {
+    self->OnSampled(std::move(status), std::move(shared), newest, arrival,
+                    skipped);
+  };
+  core_->RunJob(std::move(work));
 }
 
 void ControlSession::OnSampled(absl::Status status,
@@ -381,6 +372,17 @@ void ControlSession::OnSampled(absl::Status status,
                                const EncodedFrame& newest, absl::Time arrival,
                                uint64_t skipped) {
   if (closed()) return;
+  if (status.code() == absl::StatusCode::kResourceExhausted) {
+    // Overload: drop this frame; the next one retries.
+    spdlog::warn("session {}: {}", id_, std::string(status.message()));
+    Process();
+    return;
+  }
+  if (status.code() == absl::StatusCode::kUnavailable) {
+    // Draining or stopping: the chunk before this one was the last.
+    End(std::move(status), "shutdown");
+    return;
+  }
   if (!status.ok()) {
     End(std::move(status), "error");
     return;

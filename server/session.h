@@ -15,6 +15,12 @@
 // which scores it in the same continuous batch and sends FrameScores; a
 // half-closed session ends once both its chunk and its scores are out.
 //
+// Every chunk and score is one engine job through ServingCore::RunJob, so a
+// drain (ServingCore::Drain) waits for the chunk in progress and delivers
+// it; a frame that would start another chunk ends the session UNAVAILABLE
+// ("server is draining"). An overloaded engine (RESOURCE_EXHAUSTED) drops
+// that frame's chunk and keeps the session.
+//
 // Output goes to a SessionSink. Sink calls are serialized per session (at
 // most one at a time) and never made while the session's lock is held; no
 // sink call starts after Close() returns... except that one already started

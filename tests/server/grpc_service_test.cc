@@ -457,11 +457,10 @@ TEST_F(GrpcServiceTest, DeadlineAndCancellationEndWorkBetweenSteps) {
   canceller.join();
   EXPECT_EQ(status.error_code(), grpc::StatusCode::CANCELLED);
   // The server dropped both jobs between steps, well before 1000 steps.
-  for (int i = 0; i < 100 && slow.server->core().scheduler().in_flight() > 0;
-       ++i) {
+  for (int i = 0; i < 100 && slow.server->core().jobs_in_flight() > 0; ++i) {
     absl::SleepFor(absl::Milliseconds(10));
   }
-  EXPECT_EQ(slow.server->core().scheduler().in_flight(), 0);
+  EXPECT_EQ(slow.server->core().jobs_in_flight(), 0);
   EXPECT_LT(absl::Now() - start, absl::Milliseconds(900));
 }
 
@@ -1067,7 +1066,7 @@ TEST_F(GrpcServiceTest, HealthIsNotServingUntilAModelLoadsAndWhileDraining) {
       slow_status[i] = server.stub->SampleActions(Ctx().get(), slow, &r);
     });
   }
-  while (server.server->core().scheduler().in_flight() < kInFlight) {
+  while (server.server->core().jobs_in_flight() < kInFlight) {
     absl::SleepFor(absl::Milliseconds(1));
   }
   std::thread drain(
@@ -1076,7 +1075,7 @@ TEST_F(GrpcServiceTest, HealthIsNotServingUntilAModelLoadsAndWhileDraining) {
     absl::SleepFor(absl::Milliseconds(1));
   }
   absl::SleepFor(absl::Milliseconds(5));
-  EXPECT_GT(server.server->core().scheduler().in_flight(), 0);
+  EXPECT_GT(server.server->core().jobs_in_flight(), 0);
   EXPECT_EQ(check(""), ServingStatus::kNotServing);
   EXPECT_EQ(check(kLivenessHealthService), ServingStatus::kServing);
   EXPECT_EQ(
