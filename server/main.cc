@@ -7,9 +7,11 @@
 // passes 0.0.0.0). Tokens come from files (--auth_token_file,
 // --admin_token_file) or flags; reflection only with --reflection.
 // SIGTERM / SIGINT drain: health NOT_SERVING, new calls UNAVAILABLE,
-// in-flight calls finish within --drain_deadline_s, then exit 0. A signal
-// during start-up (the first model load can take long) exits 1 at once:
-// nothing is served yet, so there is nothing to drain. Unusable flags exit 2.
+// in-flight calls and the chunk each open StreamControl stream has in
+// progress finish within --drain_deadline_s (then the streams end
+// UNAVAILABLE), then exit 0. A signal during start-up (the first model load
+// can take long) exits 1 at once: nothing is served yet, so there is nothing
+// to drain. Unusable flags exit 2.
 #include <unistd.h>
 
 #include <cmath>
@@ -90,7 +92,8 @@ ABSL_FLAG(double, poll_interval_s, 0.0,
           "rescan the repository for new versions this often (s); 0 = only "
           "on MdfAdmin.ReloadModels");
 ABSL_FLAG(double, drain_deadline_s, 10.0,
-          "on SIGTERM, time allowed for in-flight calls to finish (s)");
+          "on SIGTERM, time allowed for in-flight calls and the chunks of "
+          "open streams to finish (s)");
 ABSL_FLAG(double, drain_grace_s, 1.0,
           "on SIGTERM, after in-flight calls finished, keep answering new "
           "calls UNAVAILABLE this long before stopping gRPC (s; within "

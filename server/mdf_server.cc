@@ -235,11 +235,14 @@ void MdfServer::Shutdown(absl::Time deadline) {
   SetServing(false);
   // Only asks the poll thread to stop: a load in progress is not waited for.
   manager_->RequestStopPolling();
+  // Waits for every engine job: unary calls, and the chunk (and scores) each
+  // open stream has in progress, delivered. A stream that asks for more is
+  // ended UNAVAILABLE by its session.
   const bool drained = core_->Drain(deadline);
   if (!drained) {
-    spdlog::warn("drain deadline passed with requests still in flight");
+    spdlog::warn("drain deadline passed with engine jobs still in flight");
   }
-  // Streams have no natural end: close them so their RPCs finish.
+  // Streams have no natural end: close the idle ones so their RPCs finish.
   sessions_->EndAll(absl::UnavailableError("server is shutting down"),
                     "shutdown");
   // New calls are still answered UNAVAILABLE by the services (the core is

@@ -91,11 +91,14 @@ class MdfServer {
   // cannot be bound.
   absl::Status Start();
 
-  // Drain: NOT_SERVING, new calls get UNAVAILABLE, in-flight calls finish
-  // (up to `deadline`), streams are ended, new calls keep getting
-  // UNAVAILABLE for the drain grace, health Watch streams end, then the gRPC
-  // server stops. Does not
-  // wait for a model load in progress (poll thread or ReloadModels): that
+  // Drain: NOT_SERVING, new calls and sessions get UNAVAILABLE, in-flight
+  // engine work finishes (up to `deadline`; ServingCore::Drain): unary calls,
+  // and each open stream's chunk in progress, which is delivered — a frame
+  // that would start another ends its stream UNAVAILABLE. Then the open
+  // streams are ended (UNAVAILABLE), new calls keep getting UNAVAILABLE for
+  // the drain grace, health Watch streams end, and the gRPC server stops.
+  // Work still running at `deadline` is stopped (UNAVAILABLE). Does not wait
+  // for a model load in progress (poll thread or ReloadModels): that
   // finishes on its own thread and is joined by the destructor.
   void Shutdown(absl::Time deadline);
 

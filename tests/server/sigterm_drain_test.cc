@@ -1,12 +1,15 @@
 // SIGTERM drain of the real mdf_server binary, run as a subprocess: in-flight
-// calls finish OK, new calls are refused, the process exits 0 in time; a
-// signal during start-up (model loading) ends the process at once.
+// calls finish OK, an open StreamControl stream gets the chunk it has in
+// progress and then ends UNAVAILABLE, new calls and frames are refused, the
+// process exits 0 in time; a signal during start-up (model loading) ends the
+// process at once.
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <cstdio>
 #include <fstream>
+#include <memory>
 #include <string>
 #include <thread>
 #include <utility>
@@ -15,11 +18,14 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "client/mdf_client.h"
+#include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "tests/server/test_model.h"
 
 namespace mdf::serving {
 namespace {
+
+using ::testing::HasSubstr;
 
 // Starts mdf_server; returns its pid and gRPC port (0 on failure).
 struct Child {
@@ -122,6 +128,146 @@ TEST(SigtermDrainTest, InFlightCallsFinishAndTheServerExitsZero) {
   EXPECT_EQ(WEXITSTATUS(status), 0);
   EXPECT_LT(absl::Now() - term, absl::Seconds(20));
   log_reader.join();
+  fclose(child.log);
+}
+
+// Reads the child's log until it closes, so the child never blocks on a
+// full pipe, and keeps it for the test to read.
+class LogReader {
+ public:
+  explicit LogReader(FILE* log)
+      : thread_([this, log] {
+          char line[4096];
+          while (fgets(line, sizeof(line), log) != nullptr) text_ += line;
+        }) {}
+  ~LogReader() {
+    if (thread_.joinable()) thread_.join();
+  }
+  // Waits for the child to close its log; returns all of it.
+  const std::string& Join() {
+    thread_.join();
+    return text_;
+  }
+
+ private:
+  std::string text_;  // Written by thread_ until it is joined.
+  std::thread thread_;
+};
+
+// A client of the child on loopback, one attempt per call (no retries that
+// would hide the drain's answers).
+std::unique_ptr<client::MdfClient> ConnectTo(const Child& child) {
+  client::ClientOptions options;
+  options.target = absl::StrCat("127.0.0.1:", child.port);
+  options.timeout = absl::Seconds(30);
+  options.max_attempts = 1;
+  auto client = client::MdfClient::Connect(options);
+  EXPECT_TRUE(client.ok()) << client.status();
+  return client.ok() ? *std::move(client) : nullptr;
+}
+
+// Session options of the slow model (h = 2, H = 2) whose chunks take about
+// `steps` ms on the engine.
+mdf::v1::SessionOptions SlowSession(int steps, int num_samples = 1) {
+  mdf::v1::SessionOptions open;
+  open.set_history(2);
+  open.set_horizon(2);
+  open.mutable_sampling()->set_steps(steps);
+  open.mutable_sampling()->set_num_samples(num_samples);
+  open.mutable_sampling()->set_seed(1);
+  open.set_robot_id("drain-test");
+  return open;
+}
+
+// Waits for the child to exit; returns its exit code (-1 if signalled).
+int WaitForExit(const Child& child) {
+  int status = 0;
+  EXPECT_EQ(waitpid(child.pid, &status, 0), child.pid);
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+TEST(SigtermDrainTest, OpenStreamGetsItsChunkInProgressThenEndsUnavailable) {
+  testing::TempDir repo;
+  testing::WriteTestModel(repo.path(), "slow", 1, 5, testing::SlowTestConfig());
+  Child child = StartServer(repo.path());
+  ASSERT_GT(child.port, 0) << "mdf_server did not start";
+  LogReader log(child.log);
+  std::unique_ptr<client::MdfClient> client = ConnectTo(child);
+  ASSERT_NE(client, nullptr);
+  // 1000 steps of 16 chains: about a second on the engine.
+  auto stream = client->OpenControlStream(SlowSession(1000, 16));
+  ASSERT_TRUE(stream.ok()) << stream.status();
+  const absl::Time sent = absl::Now();
+  ASSERT_TRUE((*stream)->Send(testing::TestFrame(0)));
+  absl::SleepFor(absl::Milliseconds(100));  // Its chunk is on the engine.
+  ASSERT_EQ(kill(child.pid, SIGTERM), 0);
+  const absl::Time term = absl::Now();
+  absl::SleepFor(absl::Milliseconds(200));  // main() polls every 50 ms.
+
+  // New work is refused: a new call, a new stream, and a frame on the open
+  // stream (below).
+  mdf::v1::SampleActionsRequest call;
+  for (int t = 0; t < 2; ++t) *call.add_history() = testing::TestFrame(t);
+  call.set_horizon(2);
+  call.mutable_sampling()->set_steps(2);
+  const absl::Status refused = client->SampleActions(call).status();
+  EXPECT_EQ(refused.code(), absl::StatusCode::kUnavailable) << refused;
+  const auto second = client->OpenControlStream(SlowSession(2));
+  EXPECT_EQ(second.status().code(), absl::StatusCode::kUnavailable)
+      << second.status();
+  (*stream)->Send(testing::TestFrame(1));  // Would start another chunk.
+
+  // The chunk in progress arrives whole; it was still being sampled at the
+  // signal (the server took longer than the time from send to signal)...
+  absl::StatusOr<mdf::v1::ActionChunk> chunk = (*stream)->Read();
+  const absl::Time chunk_at = absl::Now();
+  ASSERT_TRUE(chunk.ok()) << chunk.status();
+  EXPECT_GT(absl::Seconds(chunk->server_latency_seconds()), term - sent);
+  EXPECT_EQ(chunk->sequence(), 1u);
+  EXPECT_EQ(chunk->observation_frame_seq(), 0u);
+  EXPECT_EQ(chunk->actions_size(), 2);
+  // ...then the stream ends UNAVAILABLE (retry elsewhere): frame 1 got no
+  // chunk.
+  EXPECT_EQ((*stream)->Read().status().code(), absl::StatusCode::kOutOfRange);
+  const absl::Status ended = (*stream)->Close();
+  EXPECT_EQ(ended.code(), absl::StatusCode::kUnavailable) << ended;
+  EXPECT_THAT(std::string(ended.message()), HasSubstr("draining"));
+  // The robot moves on: an idle connection that still holds finished calls
+  // would keep gRPC's stop waiting until the drain deadline.
+  stream->reset();
+  client.reset();
+
+  EXPECT_EQ(WaitForExit(child), 0);
+  // Drained once the chunk was out: the grace (1 s), not the 20 s deadline.
+  EXPECT_LT(absl::Now() - chunk_at, absl::Seconds(5));
+  const std::string& text = log.Join();
+  EXPECT_EQ(text.find("drain deadline passed"), std::string::npos) << text;
+  fclose(child.log);
+}
+
+TEST(SigtermDrainTest, StreamStillSamplingAtTheDrainDeadlineEndsInTime) {
+  testing::TempDir repo;
+  testing::WriteTestModel(repo.path(), "slow", 1, 5, testing::SlowTestConfig());
+  Child child = StartServer(repo.path(),
+                            "listening grpc_port=", {"--drain_deadline_s=1"});
+  ASSERT_GT(child.port, 0) << "mdf_server did not start";
+  LogReader log(child.log);
+  std::unique_ptr<client::MdfClient> client = ConnectTo(child);
+  ASSERT_NE(client, nullptr);
+  // 1000 steps of 64 chains: far longer than the drain deadline.
+  auto stream = client->OpenControlStream(SlowSession(1000, 64));
+  ASSERT_TRUE(stream.ok()) << stream.status();
+  ASSERT_TRUE((*stream)->Send(testing::TestFrame(0)));
+  absl::SleepFor(absl::Milliseconds(100));
+  ASSERT_EQ(kill(child.pid, SIGTERM), 0);
+  const absl::Time term = absl::Now();
+  EXPECT_EQ((*stream)->Read().status().code(), absl::StatusCode::kOutOfRange);
+  const absl::Status ended = (*stream)->Close();
+  EXPECT_EQ(ended.code(), absl::StatusCode::kUnavailable) << ended;
+  EXPECT_EQ(WaitForExit(child), 0);
+  EXPECT_LT(absl::Now() - term, absl::Seconds(3));  // Deadline 1 s.
+  const std::string& text = log.Join();
+  EXPECT_NE(text.find("drain deadline passed"), std::string::npos) << text;
   fclose(child.log);
 }
 
