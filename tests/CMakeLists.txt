@@ -1,9 +1,10 @@
-# Tests mirror the source tree. Each folder adds its own binaries with
-# mdf_add_test(); labels: unit, parity, integration, slow; fuzz/ adds label
-# fuzz (its targets replaying their corpora).
+# Tests mirror the source tree (tests/model/train/ tests model/train/). Each
+# folder adds its own binaries with mdf_add_test(); labels: unit, parity,
+# integration, slow; fuzz/ adds label fuzz (its targets replaying their
+# corpora).
 add_subdirectory(common)
 add_subdirectory(proto)
-foreach(_dir model train server client sim_client fuzz)
+foreach(_dir model server client sim_client fuzz)
   mdf_add_optional_subdirectory(${_dir})
 endforeach()
 

@@ -1,6 +1,7 @@
 // Golden files for the torch-free parity check of the Eigen engine
-// (tests/train/golden_parity_test.cc): a tiny random-weight model made by the
-// torch modules plus inputs and the torch outputs for every parity case.
+// (tests/model/train/golden_parity_test.cc): a tiny random-weight model made
+// by the torch modules plus inputs and the torch outputs for every parity
+// case.
 //
 //   mdf_train golden --out_dir tests/testdata
 //

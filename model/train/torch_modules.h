@@ -1,6 +1,6 @@
 // The MDF network in libtorch, line by line against model/ARCHITECTURE.md
 // (the contract with the Eigen engine in model/; parity tests in
-// tests/train/ hold the two together). Parameter names from
+// tests/model/train/ hold the two together). Parameter names from
 // named_parameters() are exactly the model-file tensor names
 // ("mdf.blocks.0.attn.qkv.weight", "pcd.pcd_full.encoder.fc1.weight", ...).
 //

@@ -16,3 +16,7 @@ endif()
 # The reduced-precision weight paths against fp32 on every shipped model.
 mdf_add_test(shipped_precision_test SOURCES shipped_precision_test.cc
   DEPS mdf::mdf_model mdf::mdf_common_testing LABELS parity)
+
+# model/train/'s tests (the golden check in every build, the rest with
+# MDF_BUILD_TRAINING).
+add_subdirectory(train)
