@@ -80,16 +80,18 @@ endif()
 
 add_subdirectory(common)
 add_subdirectory(proto)
-mdf_add_optional_subdirectory(model)
-mdf_add_optional_subdirectory(server)
-mdf_add_optional_subdirectory(client)
+# Every folder is required (a missing one is a configure error, never a
+# silently smaller build); the options choose the optional layers.
+mdf_add_required_subdirectory(model)
+mdf_add_required_subdirectory(server)
+mdf_add_required_subdirectory(client)
 if(MDF_BUILD_SIM)
-  mdf_add_optional_subdirectory(sim_client)
+  mdf_add_required_subdirectory(sim_client)
 endif()
 if(MDF_BUILD_BENCH)
-  mdf_add_optional_subdirectory(bench)
+  mdf_add_required_subdirectory(bench)
 endif()
-if(MDF_BUILD_FUZZ AND TARGET mdf_serving)
+if(MDF_BUILD_FUZZ)
   # A clang-only warning that gcc (the project's compiler, -Werror) does not
   # have: SessionRegistry keeps a metrics pointer it does not use yet. Kept
   # a warning in the fuzz build rather than failing it.

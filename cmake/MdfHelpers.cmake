@@ -73,9 +73,32 @@ function(mdf_add_test name)
     DISCOVERY_TIMEOUT 60)
 endfunction()
 
-# Adds a folder only once it has a CMakeLists.txt, so layers land one by one.
-macro(mdf_add_optional_subdirectory dir)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
-    add_subdirectory(${dir})
+# Adds a folder of the build. One that is missing (a partial checkout, a
+# folder moved without its CMake lists) stops the configure: skipping it
+# would silently drop its targets and tests.
+macro(mdf_add_required_subdirectory dir)
+  if(NOT EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
+    message(FATAL_ERROR
+      "MDF: ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt is missing. "
+      "'${dir}' is part of the build; restore it (git checkout -- ${dir}) "
+      "rather than configuring without it.")
   endif()
+  add_subdirectory(${dir})
 endmacro()
+
+# mdf_require_test_data(test file...)
+# The files `test` reads at run time (paths relative to the repository
+# root) must exist: a missing one stops the configure instead of leaving a
+# test that cannot pass, or none. Deleting one later re-runs the configure.
+function(mdf_require_test_data test)
+  foreach(_file ${ARGN})
+    set(_path ${PROJECT_SOURCE_DIR}/${_file})
+    if(NOT EXISTS ${_path})
+      message(FATAL_ERROR
+        "MDF: ${test} needs ${_file}, which is missing. It is checked in: "
+        "restore it (git checkout -- ${_file}) or regenerate it as the "
+        "test's source says.")
+    endif()
+    set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${_path})
+  endforeach()
+endfunction()

@@ -54,6 +54,6 @@ mdf_add_executable(mdf_model_tool
   SOURCES mdf_model_tool.cc
   DEPS mdf_model mdf_common absl::flags absl::flags_parse)
 
-if(MDF_BUILD_TRAINING AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/train/CMakeLists.txt)
-  add_subdirectory(train)
+if(MDF_BUILD_TRAINING)
+  mdf_add_required_subdirectory(train)
 endif()

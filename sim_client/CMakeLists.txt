@@ -35,19 +35,17 @@ set_target_properties(mdf_sim_main PROPERTIES OUTPUT_NAME mdf_sim)
 # Closed-loop runner: the robot side over gRPC (client/ only, never the model
 # or the server). A separate target so the collector and its tests need no
 # gRPC.
-if(TARGET mdf_client)
-  mdf_add_library(mdf_sim_runner
-    SOURCES closed_loop.cc offline_eval.cc
-    DEPS mdf::mdf_sim mdf::mdf_client mdf::mdf_proto nlohmann_json::nlohmann_json
-    PRIVATE_DEPS mdf::mdf_common absl::strings absl::str_format
-                 absl::synchronization absl::time Threads::Threads)
-  mdf_add_executable(mdf_sim_client
-    SOURCES mdf_sim_client_main.cc
-    DEPS mdf_sim_runner mdf::mdf_client mdf::mdf_common absl::flags
-         absl::flags_parse absl::flags_reflection absl::flags_usage
-         absl::strings absl::time)
-  mdf_add_executable(mdf_offline_eval
-    SOURCES mdf_offline_eval_main.cc
-    DEPS mdf_sim_runner mdf::mdf_client mdf::mdf_common absl::flags
-         absl::flags_parse absl::flags_usage absl::strings absl::time)
-endif()
+mdf_add_library(mdf_sim_runner
+  SOURCES closed_loop.cc offline_eval.cc
+  DEPS mdf::mdf_sim mdf::mdf_client mdf::mdf_proto nlohmann_json::nlohmann_json
+  PRIVATE_DEPS mdf::mdf_common absl::strings absl::str_format
+               absl::synchronization absl::time Threads::Threads)
+mdf_add_executable(mdf_sim_client
+  SOURCES mdf_sim_client_main.cc
+  DEPS mdf_sim_runner mdf::mdf_client mdf::mdf_common absl::flags
+       absl::flags_parse absl::flags_reflection absl::flags_usage
+       absl::strings absl::time)
+mdf_add_executable(mdf_offline_eval
+  SOURCES mdf_offline_eval_main.cc
+  DEPS mdf_sim_runner mdf::mdf_client mdf::mdf_common absl::flags
+       absl::flags_parse absl::flags_usage absl::strings absl::time)

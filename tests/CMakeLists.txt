@@ -1,11 +1,9 @@
 # Tests mirror the source tree (tests/model/train/ tests model/train/). Each
 # folder adds its own binaries with mdf_add_test(); labels: unit, parity,
 # integration, slow; fuzz/ adds label fuzz (its targets replaying their
-# corpora).
-add_subdirectory(common)
-add_subdirectory(proto)
-foreach(_dir model server client sim_client fuzz)
-  mdf_add_optional_subdirectory(${_dir})
+# corpora). Every folder is required: a missing one is a configure error.
+foreach(_dir common proto model server client sim_client fuzz cmake)
+  mdf_add_required_subdirectory(${_dir})
 endforeach()
 
 # The evaluation tables' Python side (scripts/*.py): standard-library

@@ -19,4 +19,4 @@ mdf_add_test(shipped_precision_test SOURCES shipped_precision_test.cc
 
 # model/train/'s tests (the golden check in every build, the rest with
 # MDF_BUILD_TRAINING).
-add_subdirectory(train)
+mdf_add_required_subdirectory(train)

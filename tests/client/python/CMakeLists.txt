@@ -9,7 +9,7 @@ mdf_add_executable(python_test_helper
 target_include_directories(python_test_helper PRIVATE ${PROJECT_SOURCE_DIR})
 
 # Sanitizer and fuzz builds test the C++ side only.
-if(MDF_SANITIZE OR MDF_BUILD_FUZZ OR NOT TARGET mdf_server)
+if(MDF_SANITIZE OR MDF_BUILD_FUZZ)
   return()
 endif()
 # Exit 77 = skipped (Debian's python3-grpcio, -protobuf, -numpy, -pytest or

@@ -2,12 +2,13 @@
 # check needs MDF_BUILD_TRAINING (Torch + libhdf5 found).
 
 # The Eigen engine against torch-made goldens in tests/testdata/ (no torch
-# needed; regenerate with `mdf_train golden --out_dir tests/testdata`).
-if(TARGET mdf_model AND EXISTS ${PROJECT_SOURCE_DIR}/tests/testdata/tiny_golden.json)
-  mdf_add_test(golden_parity_test SOURCES golden_parity_test.cc
-    DEPS mdf::mdf_model mdf::mdf_common_testing nlohmann_json::nlohmann_json
-    LABELS parity)
-endif()
+# needed, so it runs in every build; regenerate with `mdf_train golden
+# --out_dir tests/testdata`). Without its files the configure fails.
+mdf_require_test_data(golden_parity_test
+  tests/testdata/tiny_golden.json tests/testdata/tiny_model.safetensors)
+mdf_add_test(golden_parity_test SOURCES golden_parity_test.cc
+  DEPS mdf::mdf_model mdf::mdf_common_testing nlohmann_json::nlohmann_json
+  LABELS parity)
 
 if(MDF_BUILD_TRAINING AND TARGET mdf_train_data)
   find_package(HDF5 COMPONENTS C REQUIRED)
