@@ -14,9 +14,10 @@
 #                              share their library objects through ccache.
 #   scripts/sanitize.sh tsan   TSan build in build-tsan/ (gcc): the server's
 #                              in-process unit tests (scheduler, model
-#                              manager, monitor, serving core, request
-#                              builder) and the StreamControl session state
-#                              machine through session_fuzzer's corpus, with
+#                              manager, monitor, serving core, sessions,
+#                              request builder) and the StreamControl
+#                              session state machine through
+#                              session_fuzzer's corpus, with
 #                              scripts/tsan.supp. Not the tests over gRPC:
 #                              its uninstrumented internals (TCP writes,
 #                              slice buffers, arenas) report races no
@@ -45,7 +46,7 @@ case "$mode" in
     compilers=()
     options=(-DMDF_SANITIZE=thread)
     dirs="server|fuzz"
-    only="scheduler_test|model_manager_test|monitor_test|serving_core_test|request_builder_test|session_fuzzer"
+    only="scheduler_test|model_manager_test|monitor_test|serving_core_test|session_test|request_builder_test|session_fuzzer"
     test_dir="$build_dir/tests/server"
     labels=(-L unit -LE slow)
     ;;

@@ -1,6 +1,6 @@
 # The serving core without gRPC (unit), then the gRPC layer over a real
 # loopback server (integration).
-foreach(_t scheduler model_manager monitor serving_core
+foreach(_t scheduler model_manager monitor serving_core session
            request_builder)
   mdf_add_test(${_t}_test SOURCES ${_t}_test.cc
     DEPS mdf::mdf_serving mdf::mdf_common_testing LABELS unit)
