@@ -66,6 +66,12 @@ ABSL_FLAG(int, threads, 2,
           "response building");
 ABSL_FLAG(int, engine_threads, 1,
           "engine threads, each running its own continuous batch");
+ABSL_FLAG(bool, split_across_engine_threads, true,
+          "with --engine_threads > 1, an engine thread with several windows "
+          "to run (a request's consensus chains, an anomaly sweep) splits "
+          "them across engine threads that have nothing else to do, so a "
+          "lone request uses the idle cores; bit-identical results. Threads "
+          "busy with their own requests are never borrowed");
 ABSL_FLAG(int, default_deadline_ms, 30000,
           "deadline for calls that set none (ms); 0 = none");
 ABSL_FLAG(double, session_idle_timeout_s, 10.0,
@@ -267,6 +273,8 @@ int main(int argc, char** argv) {
   options.core.scheduler.max_queue = absl::GetFlag(FLAGS_max_queue);
   options.core.scheduler.num_engine_threads =
       absl::GetFlag(FLAGS_engine_threads);
+  options.core.scheduler.split_across_idle_threads =
+      absl::GetFlag(FLAGS_split_across_engine_threads);
   options.service.default_deadline =
       absl::Milliseconds(absl::GetFlag(FLAGS_default_deadline_ms));
   options.service.session_idle_timeout =

@@ -62,6 +62,20 @@ ServerMetrics::ServerMetrics()
                      .Help("Requests sharing one batched forward pass")
                      .Register(*registry_)
                      .Add({}, PowersOfTwo(8));
+  split_forwards_ =
+      &prometheus::BuildCounter()
+           .Name("mdf_split_forwards_total")
+           .Help("Forward passes split across idle engine threads")
+           .Register(*registry_)
+           .Add({});
+  helper_slices_ =
+      &prometheus::BuildCounter()
+           .Name("mdf_helper_slices_total")
+           .Help(
+               "Slices of split forward passes run by an idle engine thread "
+               "for another")
+           .Register(*registry_)
+           .Add({});
   inflight_ = &prometheus::BuildGauge()
                    .Name("mdf_inflight_requests")
                    .Help("Requests admitted to the engine and not finished")
@@ -194,6 +208,11 @@ void ServerMetrics::ObserveForward(double seconds, int windows, int jobs) {
   forward_duration_->Observe(seconds);
   batch_windows_->Observe(windows);
   batch_jobs_->Observe(jobs);
+}
+
+void ServerMetrics::CountSplitForward(int helper_slices) {
+  split_forwards_->Increment();
+  helper_slices_->Increment(helper_slices);
 }
 
 void ServerMetrics::CountSessionEnd(const std::string& reason) {

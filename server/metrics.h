@@ -50,6 +50,10 @@ class ServerMetrics {
   // mdf_forward_duration_seconds and mdf_batch_windows: one batched
   // Model::PredictNoise call over `windows` windows from `jobs` jobs.
   void ObserveForward(double seconds, int windows, int jobs);
+  // mdf_split_forwards_total and mdf_helper_slices_total: one forward pass
+  // split across idle engine threads (server/scheduler.h), of whose slices
+  // `helper_slices` ran on a thread other than the pass's own.
+  void CountSplitForward(int helper_slices);
   // mdf_inflight_requests: requests admitted and not yet finished.
   void AddInflight(double delta) { inflight_->Increment(delta); }
   // mdf_queue_depth: jobs waiting for their first batch slot.
@@ -105,6 +109,8 @@ class ServerMetrics {
   prometheus::Histogram* forward_duration_;
   prometheus::Histogram* batch_windows_;
   prometheus::Histogram* batch_jobs_;
+  prometheus::Counter* split_forwards_;
+  prometheus::Counter* helper_slices_;
   prometheus::Gauge* inflight_;
   prometheus::Gauge* queue_depth_;
   prometheus::Gauge* sessions_;

@@ -18,6 +18,18 @@ struct Scheduler::Entry {
   int forwards = 0;
 };
 
+// A contiguous run of one forward pass's windows. The owner builds it,
+// posts it to slices_ and keeps it alive until state is kDone; whoever
+// claims it (a helper, or the owner taking it back) runs it.
+struct Scheduler::Slice {
+  enum class State { kPosted, kClaimed, kDone };
+  const Model* model = nullptr;
+  std::span<const WindowRef> windows;
+  std::span<float* const> eps;
+  State state = State::kPosted;
+  absl::Status status;
+};
+
 Scheduler::Scheduler(SchedulerOptions options, ServerMetrics* metrics)
     : options_(options), metrics_(metrics) {
   const int n = std::max(1, options_.num_engine_threads);
@@ -93,7 +105,18 @@ int64_t Scheduler::forward_passes() const {
   return forward_passes_;
 }
 
+int64_t Scheduler::split_forward_passes() const {
+  absl::MutexLock lock(&mu_);
+  return split_forward_passes_;
+}
+
+int64_t Scheduler::helper_slices() const {
+  absl::MutexLock lock(&mu_);
+  return helper_slices_;
+}
+
 bool Scheduler::HasWork() const { return stopping_ || !queue_.empty(); }
+bool Scheduler::HasWorkOrSlice() const { return HasWork() || !slices_.empty(); }
 bool Scheduler::IsIdle() const { return in_flight_ == 0; }
 
 void Scheduler::Finish(std::unique_ptr<Entry> entry, absl::Status status) {
@@ -127,6 +150,103 @@ int WindowCount(const EngineJob& job) {
 
 }  // namespace
 
+void Scheduler::RunSlice(Slice* slice, ForwardWorkspace* workspace) {
+  absl::Status status =
+      slice->model->PredictNoise(slice->windows, slice->eps, workspace);
+  absl::MutexLock lock(&mu_);
+  slice->status = std::move(status);
+  slice->state = Slice::State::kDone;
+}
+
+absl::Status Scheduler::Forward(const Model& model,
+                                std::span<const WindowRef> windows,
+                                std::span<float* const> eps,
+                                ForwardWorkspace* workspace,
+                                std::vector<Slice>* slices) {
+  const int n = static_cast<int>(windows.size());
+  int parts = 1;
+  double flops = 0.0;
+  if (options_.split_across_idle_threads && n > 1 && threads_.size() > 1) {
+    absl::MutexLock lock(&mu_);
+    // Threads already owed a slice by another owner are not free; nor are
+    // any while jobs are queued (an idle thread wakes to admit them).
+    const int helpers =
+        queue_.empty() ? idle_threads_ - static_cast<int>(slices_.size()) : 0;
+    if (helpers > 0) {
+      for (const WindowRef& w : windows) {
+        flops += model.ForwardFlops(w.num_timesteps);
+      }
+      const int by_cost =
+          options_.min_slice_flops > 0.0
+              ? static_cast<int>(flops / options_.min_slice_flops)
+              : n;
+      parts = std::clamp(std::min(helpers + 1, by_cost), 1, n);
+    }
+  }
+  if (parts == 1) return model.PredictNoise(windows, eps, workspace);
+
+  // Contiguous slices of about equal cost: slice p ends at the first window
+  // whose cumulative cost reaches (p + 1) / parts of the total, leaving at
+  // least one window for each later slice.
+  slices->assign(parts, Slice{});
+  double cumulative = 0.0;
+  int begin = 0;
+  for (int p = 0; p < parts; ++p) {
+    int end = begin + 1;
+    cumulative += model.ForwardFlops(windows[begin].num_timesteps);
+    const double goal = flops * (p + 1) / parts;
+    while (end < n - (parts - 1 - p) && cumulative < goal) {
+      cumulative += model.ForwardFlops(windows[end].num_timesteps);
+      ++end;
+    }
+    if (p == parts - 1) end = n;
+    Slice& s = (*slices)[p];
+    s.model = &model;
+    s.windows = windows.subspan(begin, end - begin);
+    s.eps = eps.subspan(begin, end - begin);
+    begin = end;
+  }
+  {
+    absl::MutexLock lock(&mu_);
+    ++split_forward_passes_;
+    for (int p = 1; p < parts; ++p) slices_.push_back(&(*slices)[p]);
+  }
+  absl::Status status =
+      model.PredictNoise((*slices)[0].windows, (*slices)[0].eps, workspace);
+  // Take back what no helper claimed, run it here, then wait for the rest.
+  std::vector<Slice*> unclaimed;
+  int helped = 0;
+  {
+    absl::MutexLock lock(&mu_);
+    for (int p = 1; p < parts; ++p) {
+      Slice* s = &(*slices)[p];
+      if (s->state == Slice::State::kPosted) {
+        std::erase(slices_, s);
+        s->state = Slice::State::kClaimed;
+        unclaimed.push_back(s);
+      } else {
+        ++helped;
+      }
+    }
+    helper_slices_ += helped;
+  }
+  for (Slice* s : unclaimed) RunSlice(s, workspace);
+  {
+    absl::MutexLock lock(&mu_);
+    auto all_done = [slices] {
+      return std::all_of(
+          slices->begin() + 1, slices->end(),
+          [](const Slice& s) { return s.state == Slice::State::kDone; });
+    };
+    mu_.Await(absl::Condition(&all_done));
+  }
+  if (metrics_ != nullptr) metrics_->CountSplitForward(helped);
+  for (const Slice& s : *slices) {
+    if (!s.status.ok()) return s.status;
+  }
+  return status;
+}
+
 void Scheduler::EngineLoop() {
   std::vector<std::unique_ptr<Entry>> active;
   ForwardWorkspace workspace;
@@ -135,15 +255,24 @@ void Scheduler::EngineLoop() {
   std::vector<float*> eps;
   std::vector<size_t> eps_offsets;
   std::vector<const float*> job_eps;
+  std::vector<Slice> slices;
 
   while (true) {
-    // 1. Admit queued jobs while the batch has room.
+    // 1. Admit queued jobs while the batch has room; with no job of our own
+    // and none queued, help another thread with a slice of its pass.
+    Slice* help = nullptr;
     {
       absl::MutexLock lock(&mu_);
       if (active.empty()) {
-        mu_.Await(absl::Condition(this, &Scheduler::HasWork));
+        ++idle_threads_;
+        mu_.Await(absl::Condition(this, &Scheduler::HasWorkOrSlice));
+        --idle_threads_;
         if (stopping_) break;
-        if (options_.max_queue_wait > absl::ZeroDuration()) {
+        if (queue_.empty()) {
+          help = slices_.front();
+          slices_.pop_front();
+          help->state = Slice::State::kClaimed;
+        } else if (options_.max_queue_wait > absl::ZeroDuration()) {
           // Idle engine: give a burst a moment to gather into one batch.
           const absl::Time until =
               queue_.front()->submitted + options_.max_queue_wait;
@@ -160,7 +289,7 @@ void Scheduler::EngineLoop() {
       }
       int batch_windows = 0;
       for (const auto& e : active) batch_windows += WindowCount(*e->job);
-      while (!queue_.empty()) {
+      while (help == nullptr && !queue_.empty()) {
         const int w = WindowCount(*queue_.front()->job);
         if (!active.empty() && batch_windows + w > options_.max_batch_windows) {
           break;
@@ -169,9 +298,13 @@ void Scheduler::EngineLoop() {
         active.push_back(std::move(queue_.front()));
         queue_.pop_front();
       }
-      if (metrics_ != nullptr) {
+      if (metrics_ != nullptr && help == nullptr) {
         metrics_->SetQueueDepth(static_cast<double>(queue_.size()));
       }
+    }
+    if (help != nullptr) {
+      RunSlice(help, &workspace);
+      continue;
     }
 
     // 2. Drop expired and cancelled work between steps.
@@ -220,7 +353,8 @@ void Scheduler::EngineLoop() {
         eps[i] = eps_storage.data() + eps_offsets[i];
       }
       const absl::Time start = absl::Now();
-      const absl::Status status = model->PredictNoise(windows, eps, &workspace);
+      const absl::Status status =
+          Forward(*model, windows, eps, &workspace, &slices);
       const absl::Time end = absl::Now();
       {
         absl::MutexLock lock(&mu_);

@@ -9,6 +9,20 @@
 // thread each thread owns its own active set and batch (2 cores here: see
 // SERVING.md for when that pays).
 //
+// Idle threads help busy ones (SchedulerOptions::split_across_idle_threads):
+// a thread about to run a forward pass of several windows while other engine
+// threads have nothing to do (no job of their own, nothing queued) splits
+// the windows into contiguous slices and hands one to each idle thread,
+// running the first itself. A lone request's consensus chains (one window
+// each) or anomaly windows then use every idle core. Results are
+// bit-identical to the unsplit pass: Model::PredictNoise is batch-invariant,
+// and every job is still advanced by its own thread, so each chain's RNG
+// stream does not depend on the split. A thread with a job of its own is
+// never borrowed: under load nothing is split and batching is as without it.
+// A slice no idle thread has claimed by the time the owner finishes its own
+// is run by the owner, so a helper that was late costs nothing but the
+// split's bookkeeping.
+//
 // Thread-safety: Submit, Drain and the accessors are thread-safe. Each job is
 // driven by exactly one engine thread; its completion callback runs on that
 // thread after the job's last Advance, so the caller may read the job's
@@ -20,6 +34,7 @@
 #include <deque>
 #include <functional>
 #include <memory>
+#include <span>
 #include <thread>
 #include <vector>
 
@@ -45,6 +60,13 @@ struct SchedulerOptions {
   int max_queue = 256;
   // Engine threads, each with its own batch. >= 1.
   int num_engine_threads = 1;
+  // Split a forward pass's windows across idle engine threads (header
+  // comment). No effect with one engine thread.
+  bool split_across_idle_threads = true;
+  // Smallest slice worth handing to another thread, in FLOPs
+  // (Model::ForwardFlops): waking a thread costs tens of microseconds, so
+  // tiny passes stay whole. 0 = split any pass of two or more windows.
+  double min_slice_flops = 4e6;
 };
 
 // How long a job waited and ran, for responses and metrics.
@@ -93,14 +115,29 @@ class Scheduler {
 
   // Jobs accepted and not yet completed (queued + running).
   int in_flight() const;
-  // Batched forward passes run so far (all engine threads).
+  // Batched forward passes run so far (all engine threads); a split pass
+  // counts once.
   int64_t forward_passes() const;
+  // Forward passes split across engine threads, and the slices of them that
+  // idle threads ran (the rest their owners ran: no helper came in time).
+  int64_t split_forward_passes() const;
+  int64_t helper_slices() const;
   const SchedulerOptions& options() const { return options_; }
 
  private:
   struct Entry;
+  struct Slice;
   void EngineLoop();
+  // Model::PredictNoise over `windows`, split across idle engine threads when
+  // the options allow and some are idle. `slices` is the caller's reused
+  // scratch.
+  absl::Status Forward(const Model& model, std::span<const WindowRef> windows,
+                       std::span<float* const> eps, ForwardWorkspace* workspace,
+                       std::vector<Slice>* slices);
+  // Runs a slice claimed from slices_ and marks it done.
+  void RunSlice(Slice* slice, ForwardWorkspace* workspace);
   bool HasWork() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  bool HasWorkOrSlice() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool IsIdle() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void Finish(std::unique_ptr<Entry> entry, absl::Status status);
 
@@ -111,6 +148,13 @@ class Scheduler {
   std::deque<std::unique_ptr<Entry>> queue_ ABSL_GUARDED_BY(mu_);
   int in_flight_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t forward_passes_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t split_forward_passes_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t helper_slices_ ABSL_GUARDED_BY(mu_) = 0;
+  // Engine threads waiting with no job of their own (helpers available).
+  int idle_threads_ ABSL_GUARDED_BY(mu_) = 0;
+  // Slices posted by owners and not yet claimed; the owner keeps each alive
+  // until it is done.
+  std::deque<Slice*> slices_ ABSL_GUARDED_BY(mu_);
   bool accepting_ ABSL_GUARDED_BY(mu_) = true;
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   std::vector<std::thread> threads_;

@@ -3,7 +3,9 @@
 
 #include <atomic>
 #include <cmath>
+#include <cstring>
 #include <memory>
+#include <string>
 #include <vector>
 
 #include "absl/synchronization/notification.h"
@@ -13,6 +15,8 @@
 #include "model/anomaly_job.h"
 #include "model/run_job.h"
 #include "model/sampling_job.h"
+#include "prometheus/metric_family.h"
+#include "server/metrics.h"
 #include "tests/server/test_model.h"
 
 namespace mdf::serving {
@@ -68,6 +72,18 @@ class SchedulerTest : public ::testing::Test {
   std::shared_ptr<DdimSampleJob> Job(int t, int steps, uint64_t seed) const {
     absl::StatusOr<std::unique_ptr<DdimSampleJob>> job =
         DdimSampleJob::Create(*model_, Spec(t, steps, seed));
+    EXPECT_THAT(job, IsOk());
+    return std::move(*job);
+  }
+
+  // A consensus job on the slow model: `chains` windows per forward pass,
+  // η = 1 so every chain draws fresh noise from its own stream each step.
+  std::shared_ptr<DdimSampleJob> ConsensusJob(int chains, int steps) const {
+    SampleSpec spec = Spec(6, steps, 11);
+    spec.num_samples = chains;
+    spec.eta = 1.0f;
+    absl::StatusOr<std::unique_ptr<DdimSampleJob>> job =
+        DdimSampleJob::Create(*slow_model_, std::move(spec));
     EXPECT_THAT(job, IsOk());
     return std::move(*job);
   }
@@ -322,6 +338,178 @@ TEST_F(SchedulerTest, TwoEngineThreadsGiveTheSameResults) {
       ASSERT_NEAR(jobs[i]->result()[k], alone[k], 1e-5);
     }
   }
+}
+
+// Two engine threads that split forward passes (no cost threshold, so the
+// slow test model's passes split too).
+SchedulerOptions SplittingOptions() {
+  SchedulerOptions options;
+  options.num_engine_threads = 2;
+  options.split_across_idle_threads = true;
+  options.min_slice_flops = 0.0;
+  return options;
+}
+
+// Runs `job` alone on a fresh scheduler with `options`; returns its result.
+std::vector<float> RunOnScheduler(const SchedulerOptions& options,
+                                  const std::shared_ptr<const Model>& model,
+                                  const std::shared_ptr<DdimSampleJob>& job,
+                                  int64_t* helper_slices) {
+  Scheduler scheduler(options, nullptr);
+  Done done;
+  EXPECT_THAT(scheduler.Submit(model, job, {}, done.Callback()), IsOk());
+  done.notification.WaitForNotification();
+  EXPECT_THAT(done.status, IsOk());
+  EXPECT_EQ(done.timing.forwards, job->num_steps());
+  *helper_slices = scheduler.helper_slices();
+  return {job->result().begin(), job->result().end()};
+}
+
+TEST_F(SchedulerTest, SplitConsensusChainsGiveBitIdenticalResults) {
+  constexpr int kChains = 8, kSteps = 30;
+  std::shared_ptr<DdimSampleJob> reference = ConsensusJob(kChains, kSteps);
+  ForwardWorkspace ws;
+  ASSERT_THAT(RunJob(*slow_model_, *reference, &ws), IsOk());
+
+  int64_t helped = 0;
+  const std::vector<float> split = RunOnScheduler(
+      SplittingOptions(), slow_model_, ConsensusJob(kChains, kSteps), &helped);
+  EXPECT_GT(helped, 0);  // The split did happen.
+  SchedulerOptions whole_options = SplittingOptions();
+  whole_options.split_across_idle_threads = false;
+  int64_t whole_helped = 0;
+  const std::vector<float> whole = RunOnScheduler(
+      whole_options, slow_model_, ConsensusJob(kChains, kSteps), &whole_helped);
+  EXPECT_EQ(whole_helped, 0);
+
+  ASSERT_EQ(split.size(), reference->result().size());
+  ASSERT_EQ(whole.size(), split.size());
+  EXPECT_EQ(std::memcmp(split.data(), reference->result().data(),
+                        split.size() * sizeof(float)),
+            0);
+  EXPECT_EQ(
+      std::memcmp(whole.data(), split.data(), split.size() * sizeof(float)), 0);
+}
+
+// mdf_helper_slices_total as exported.
+double HelperSlicesCounter(const ServerMetrics& metrics) {
+  for (const prometheus::MetricFamily& family : metrics.registry()->Collect()) {
+    if (family.name == "mdf_helper_slices_total") {
+      return family.metric.at(0).counter.value;
+    }
+  }
+  return -1;
+}
+
+TEST_F(SchedulerTest, LoneRequestRunsOnBothEngineThreads) {
+  ServerMetrics metrics;
+  Scheduler scheduler(SplittingOptions(), &metrics);
+  std::shared_ptr<DdimSampleJob> job = ConsensusJob(8, 30);
+  Done done;
+  ASSERT_THAT(scheduler.Submit(slow_model_, job, {}, done.Callback()), IsOk());
+  done.notification.WaitForNotification();
+  ASSERT_THAT(done.status, IsOk());
+  EXPECT_EQ(scheduler.forward_passes(), 30);
+  // Every pass found the other thread idle; the slices it claimed in time
+  // ran there (a helper that is late leaves its slice to the owner).
+  EXPECT_GT(scheduler.split_forward_passes(), 0);
+  EXPECT_GT(scheduler.helper_slices(), 0);
+  EXPECT_LE(scheduler.helper_slices(), scheduler.split_forward_passes());
+  EXPECT_EQ(HelperSlicesCounter(metrics),
+            static_cast<double>(scheduler.helper_slices()));
+}
+
+TEST_F(SchedulerTest, SingleWindowPassesAndTinyPassesAreNotSplit) {
+  SchedulerOptions options = SplittingOptions();
+  options.min_slice_flops = 1e12;  // No pass is worth a helper.
+  Scheduler scheduler(options, nullptr);
+  Done consensus, single;
+  ASSERT_THAT(scheduler.Submit(slow_model_, ConsensusJob(8, 10), {},
+                               consensus.Callback()),
+              IsOk());
+  consensus.notification.WaitForNotification();
+  Scheduler lone(SplittingOptions(), nullptr);
+  ASSERT_THAT(
+      lone.Submit(slow_model_, ConsensusJob(1, 10), {}, single.Callback()),
+      IsOk());
+  single.notification.WaitForNotification();
+  EXPECT_EQ(scheduler.split_forward_passes(), 0);
+  EXPECT_EQ(lone.split_forward_passes(), 0);
+}
+
+// With every engine thread running its own request, nothing is split: each
+// thread batches its own jobs as without splitting.
+TEST_F(SchedulerTest, BusyEngineThreadsAreNotBorrowed) {
+  Scheduler scheduler(SplittingOptions(), nullptr);
+  // The first job holds its thread between steps until released.
+  absl::Notification entered, release;
+  JobControl hold;
+  hold.is_cancelled = [&entered, &release] {
+    if (!entered.HasBeenNotified()) entered.Notify();
+    release.WaitForNotification();
+    return false;
+  };
+  Done held;
+  ASSERT_THAT(
+      scheduler.Submit(slow_model_, ConsensusJob(8, 3), hold, held.Callback()),
+      IsOk());
+  entered.WaitForNotification();
+  // The second runs on the other thread, which finds no idle helper.
+  std::shared_ptr<DdimSampleJob> job = ConsensusJob(8, 20);
+  Done done;
+  ASSERT_THAT(scheduler.Submit(slow_model_, job, {}, done.Callback()), IsOk());
+  done.notification.WaitForNotification();
+  ASSERT_THAT(done.status, IsOk());
+  EXPECT_EQ(done.timing.forwards, 20);
+  EXPECT_EQ(scheduler.forward_passes(), 20);
+  EXPECT_EQ(scheduler.split_forward_passes(), 0);
+  std::shared_ptr<DdimSampleJob> reference = ConsensusJob(8, 20);
+  ForwardWorkspace ws;
+  ASSERT_THAT(RunJob(*slow_model_, *reference, &ws), IsOk());
+  EXPECT_EQ(std::memcmp(job->result().data(), reference->result().data(),
+                        reference->result().size() * sizeof(float)),
+            0);
+  release.Notify();
+  held.notification.WaitForNotification();
+  EXPECT_THAT(held.status, IsOk());
+}
+
+// Concurrent requests still share forward passes when splitting is on, and
+// a pass split once the second thread is idle again changes no result.
+TEST_F(SchedulerTest, SplittingKeepsConcurrentRequestsBatched) {
+  SchedulerOptions options = SplittingOptions();
+  options.max_queue_wait = absl::Milliseconds(20);
+  Scheduler scheduler(options, nullptr);
+  auto slow_job = [this](int i) {
+    absl::StatusOr<std::unique_ptr<DdimSampleJob>> job =
+        DdimSampleJob::Create(*slow_model_, Spec(2 + i % 4, 5 + i, 100 + i));
+    EXPECT_THAT(job, IsOk());
+    return std::shared_ptr<DdimSampleJob>(std::move(*job));
+  };
+  constexpr int kJobs = 16;
+  std::vector<std::shared_ptr<DdimSampleJob>> jobs;
+  std::vector<std::unique_ptr<Done>> dones;
+  int total_steps = 0;
+  for (int i = 0; i < kJobs; ++i) {
+    total_steps += 5 + i;
+    jobs.push_back(slow_job(i));
+    dones.push_back(std::make_unique<Done>());
+    ASSERT_THAT(scheduler.Submit(slow_model_, jobs.back(), {},
+                                 dones.back()->Callback()),
+                IsOk());
+  }
+  for (int i = 0; i < kJobs; ++i) {
+    dones[i]->notification.WaitForNotification();
+    ASSERT_THAT(dones[i]->status, IsOk());
+    std::shared_ptr<DdimSampleJob> alone = slow_job(i);
+    ForwardWorkspace ws;
+    ASSERT_THAT(RunJob(*slow_model_, *alone, &ws), IsOk());
+    ASSERT_EQ(std::memcmp(jobs[i]->result().data(), alone->result().data(),
+                          alone->result().size() * sizeof(float)),
+              0)
+        << i;
+  }
+  EXPECT_LT(scheduler.forward_passes(), total_steps / 2);
 }
 
 }  // namespace
