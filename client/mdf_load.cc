@@ -65,6 +65,9 @@ ABSL_FLAG(double, warmup_s, 1.0, "load before measuring, not counted (s)");
 ABSL_FLAG(int, history, 2, "history frames h");
 ABSL_FLAG(int, horizon, 4, "actions per chunk H");
 ABSL_FLAG(int, steps, 10, "DDIM steps per request");
+ABSL_FLAG(int, num_samples, 0,
+          "consensus chains per request (SamplingOptions.num_samples; 0 = "
+          "one sample)");
 ABSL_FLAG(int, timeout_ms, 5000, "deadline per request (ms)");
 ABSL_FLAG(int, sessions, 1, "stream: concurrent StreamControl sessions");
 ABSL_FLAG(int, sessions_per_connection, 50,
@@ -184,6 +187,7 @@ mdf::v1::SampleActionsRequest MakeRequest(const mdf::v1::ModelInfo& info,
   }
   r.set_horizon(absl::GetFlag(FLAGS_horizon));
   r.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
+  r.mutable_sampling()->set_num_samples(absl::GetFlag(FLAGS_num_samples));
   return r;
 }
 
@@ -291,6 +295,8 @@ void RunStreams(const mdf::client::ClientOptions& client_options,
       options.set_history(absl::GetFlag(FLAGS_history));
       options.set_horizon(absl::GetFlag(FLAGS_horizon));
       options.mutable_sampling()->set_steps(absl::GetFlag(FLAGS_steps));
+      options.mutable_sampling()->set_num_samples(
+          absl::GetFlag(FLAGS_num_samples));
       options.set_robot_id(absl::StrFormat("load-%d", s));
       if (absl::GetFlag(FLAGS_monitor)) options.mutable_monitoring();
       auto stream = client.OpenControlStream(options);
@@ -482,6 +488,7 @@ int main(int argc, char** argv) {
                      {"version", info->model().version()}};
   report["duration_s"] = duration;
   report["steps"] = absl::GetFlag(FLAGS_steps);
+  report["num_samples"] = absl::GetFlag(FLAGS_num_samples);
   report["raw_cloud_points"] = absl::GetFlag(FLAGS_raw_cloud_points);
   report["history"] = absl::GetFlag(FLAGS_history);
   report["horizon"] = absl::GetFlag(FLAGS_horizon);
