@@ -21,6 +21,24 @@ if(TARGET mdf_model)
   endif()
 endif()
 
+if(TARGET mdf_model)
+  # The CPU's measured fp32 FMA peak, shared by the benchmarks.
+  mdf_add_library(mdf_fma_peak SOURCES fma_peak.cc)
+  target_link_libraries(mdf_engine_bench PRIVATE mdf_fma_peak)
+  # The C++ half of compare_runtimes.sh (engine precisions, libtorch, FMA
+  # peak on one model file; ONNX Runtime runs in bench/runtimes/).
+  mdf_add_executable(mdf_runtime_compare
+    SOURCES runtime_compare.cc
+    DEPS mdf_model mdf_fma_peak absl::flags absl::flags_parse
+         absl::flags_usage absl::strings nlohmann_json::nlohmann_json)
+  if(TARGET mdf_train)
+    target_link_libraries(mdf_runtime_compare PRIVATE mdf_train)
+    target_compile_definitions(mdf_runtime_compare PRIVATE MDF_HAVE_TORCH=1)
+  else()
+    target_compile_definitions(mdf_runtime_compare PRIVATE MDF_HAVE_TORCH=0)
+  endif()
+endif()
+
 if(TARGET mdf_model AND TARGET mdf_pointcloud AND TARGET mdf_client)
   # Raw camera-cloud preprocessing beside the engine's encode and
   # policy sample of the same control period.

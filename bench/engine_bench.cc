@@ -21,6 +21,7 @@
 #include <string>
 #include <vector>
 
+#include "bench/fma_peak.h"
 #include "bench/reference.h"
 #include "model/anomaly_job.h"
 #include "model/model.h"
@@ -72,6 +73,16 @@ Batch MakeBatch(const Model& model, int batch, int T) {
   }
   return b;
 }
+
+// The CPU's single-core fp32 FMA ceiling (bench/fma_peak.h), to read the
+// GFLOP/s counters below against.
+void BM_FmaPeak(benchmark::State& state) {
+  bench::FmaPeak peak;
+  for (auto _ : state) peak = bench::MeasureFmaPeak(0.25);
+  state.counters["avx2_GFLOP/s"] = peak.avx2_gflops;
+  state.counters["avx512_GFLOP/s"] = peak.avx512_gflops;
+}
+BENCHMARK(BM_FmaPeak)->Iterations(1)->Unit(benchmark::kMillisecond);
 
 void BM_Forward(benchmark::State& state) {
   const Model& model = ReferenceModel();
