@@ -25,8 +25,9 @@ group[build]="build-essential cmake ninja-build pkg-config git ccache clang-form
 group[sim]="libbullet-dev libbullet-extras-dev liburdfdom-dev libhdf5-dev
   libpng-dev"
 # libopenblas0-pthread: without it libtorch silently falls back to reference
-# BLAS, about 10x slower.
-group[train]="libtorch-dev libopenblas0-pthread"
+# BLAS, about 10x slower. libgloo-dev: the Gloo headers libtorch's
+# ProcessGroupGloo.hpp includes (data-parallel training).
+group[train]="libtorch-dev libopenblas0-pthread libgloo-dev"
 group[tools]="prometheus yamllint nghttp2-client python3 python3-yaml"
 # The stubs are generated with build's protoc and grpc_python_plugin
 # (protobuf-compiler-grpc); Debian's python3-grpc-tools is too old for the
