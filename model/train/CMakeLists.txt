@@ -3,7 +3,8 @@
 # folder.
 #   mdf_train_data  HDF5 dataset reader/writer + synthetic generator (no torch)
 #   mdf_train       torch modules, DDIM/anomaly in torch, import/export,
-#                   trainer, torch forward for the benchmark
+#                   trainer, its data-parallel process group (c10d Gloo),
+#                   torch forward for the benchmark
 #   mdf_calibrate   monitor-score calibration from demos (no torch)
 #   mdf_train_cli   the `mdf_train` executable (synth | ae | mdf | calibrate | probe)
 find_package(HDF5 COMPONENTS C QUIET)
@@ -36,8 +37,12 @@ mdf_add_library(mdf_probe
 # Translation units that include torch take ~30 s each: keep them few.
 mdf_add_library(mdf_train
   SOURCES torch_modules.cc trainer.cc level_sampler.cc golden.cc torch_forward.cc
+          distributed.cc
   DEPS mdf_model mdf_train_data mdf_common absl::status absl::statusor
-       absl::strings absl::str_format ${TORCH_LIBRARIES})
+       absl::strings absl::str_format absl::time ${TORCH_LIBRARIES})
+# distributed.cc: libtorch's c10d headers declare ProcessGroupGloo under
+# USE_C10D_GLOO, which the torch target defines (Debian's libtorch is built
+# with Gloo); they include the Gloo headers of libgloo-dev.
 
 mdf_add_executable(mdf_train_cli
   SOURCES mdf_train_main.cc

@@ -56,6 +56,14 @@ if(MDF_BUILD_TRAINING AND TARGET mdf_train)
 endif()
 
 if(MDF_BUILD_TRAINING AND TARGET mdf_train)
+  # Two-rank Gloo groups on 127.0.0.1, one thread per rank (~10 s: the
+  # timeout cases wait out 2 s timeouts).
+  mdf_add_test(distributed_test SOURCES distributed_test.cc
+    DEPS mdf::mdf_train mdf::mdf_common_testing
+    LABELS unit)
+endif()
+
+if(MDF_BUILD_TRAINING AND TARGET mdf_train)
   mdf_add_test(level_sampler_test SOURCES level_sampler_test.cc
     DEPS mdf::mdf_train mdf::mdf_common_testing
     LABELS unit)
