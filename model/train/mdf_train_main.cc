@@ -6,8 +6,12 @@
 //   mdf_train mdf    --data synth.h5 --ae ae.safetensors --out
 //   model.safetensors mdf_train golden --out_dir tests/testdata
 //   mdf_train extract-ae --model model.safetensors --out ae.safetensors
+// Data-parallel ae / mdf: the same command on every rank, with
+// WORLD_SIZE, RANK, MASTER_ADDR, MASTER_PORT (or --world_size, --rank,
+// --master_addr, --master_port) set per rank (DEPLOY.md).
 #include <cstdio>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/flags/flag.h"
@@ -15,10 +19,12 @@
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "absl/time/time.h"
 #include "common/logging.h"
 #include "common/parse_ints.h"
 #include "common/status_macros.h"
 #include "model/train/calibrate.h"
+#include "model/train/distributed.h"
 #include "model/train/golden.h"
 #include "model/train/probe.h"
 #include "model/train/synth.h"
@@ -51,6 +57,25 @@ ABSL_FLAG(int, checkpoint_every, 500, "Checkpoint period in steps; 0 = off.");
 ABSL_FLAG(bool, resume, false, "Resume from <out>.ckpt when it exists.");
 ABSL_FLAG(int, eval_every, 250, "Validation-loss period in steps.");
 ABSL_FLAG(bool, progress, true, "Progress bar on stderr.");
+// Data parallelism (ae, mdf): PyTorch's launch variables, or these flags,
+// which win over them.
+ABSL_FLAG(int, world_size, 0,
+          "ae, mdf: data-parallel ranks (0 = $WORLD_SIZE, else 1). Each rank "
+          "draws --batch_size per step; a step is the union of the ranks' "
+          "batches.");
+ABSL_FLAG(int, rank, -1, "ae, mdf: this process's rank (-1 = $RANK, else 0).");
+ABSL_FLAG(std::string, master_addr, "",
+          "ae, mdf: host of rank 0's rendezvous store (empty = $MASTER_ADDR, "
+          "else 127.0.0.1).");
+ABSL_FLAG(int, master_port, 0,
+          "ae, mdf: port of rank 0's rendezvous store (0 = $MASTER_PORT, "
+          "else 29500).");
+ABSL_FLAG(double, dist_timeout_s, 300,
+          "ae, mdf: a rank that has not joined, or not reached a step's "
+          "all-reduce, within this many seconds fails the others.");
+ABSL_FLAG(int, emulate_ranks, 1,
+          "ae, mdf: one process trains exactly as this many data-parallel "
+          "ranks would (their shards, streams and union batch).");
 ABSL_FLAG(int, num_train_steps, 1000,
           "ae: diffusion steps K (mdf: from --ae).");
 // ae.
@@ -157,8 +182,22 @@ namespace {
 using mdf::ParseInts;
 using mdf::train::OptimOptions;
 
-OptimOptions Optim() {
+absl::StatusOr<OptimOptions> Optim() {
   OptimOptions o;
+  mdf::train::DistOverrides flags;
+  if (const int v = absl::GetFlag(FLAGS_world_size); v != 0) {
+    flags.world_size = v;
+  }
+  if (const int v = absl::GetFlag(FLAGS_rank); v != -1) flags.rank = v;
+  if (std::string v = absl::GetFlag(FLAGS_master_addr); !v.empty()) {
+    flags.master_addr = std::move(v);
+  }
+  if (const int v = absl::GetFlag(FLAGS_master_port); v != 0) {
+    flags.master_port = v;
+  }
+  flags.timeout = absl::Seconds(absl::GetFlag(FLAGS_dist_timeout_s));
+  MDF_ASSIGN_OR_RETURN(o.dist, mdf::train::ResolveDistOptions(flags));
+  o.emulate_ranks = absl::GetFlag(FLAGS_emulate_ranks);
   o.steps = absl::GetFlag(FLAGS_steps);
   o.batch_size = absl::GetFlag(FLAGS_batch_size);
   o.lr = absl::GetFlag(FLAGS_lr);
@@ -279,10 +318,9 @@ absl::Status Run(const std::string& command) {
     o.pcd.decoder_time_dim = absl::GetFlag(FLAGS_decoder_time_dim);
     o.num_train_steps = absl::GetFlag(FLAGS_num_train_steps);
     o.decoder_points = absl::GetFlag(FLAGS_decoder_points);
-    o.optim = Optim();
+    MDF_ASSIGN_OR_RETURN(o.optim, Optim());
     MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::TrainAutoencoder(o));
-    spdlog::info("ae: {:.1f} steps/s over {:.0f} s", report.steps_per_second,
-                 report.seconds);
+    spdlog::info("ae: {}", mdf::train::FormatTrainSummary(report));
     return absl::OkStatus();
   }
   if (command == "mdf") {
@@ -351,10 +389,9 @@ absl::Status Run(const std::string& command) {
     o.default_sampling_steps = absl::GetFlag(FLAGS_sampling_steps);
     o.default_eta = absl::GetFlag(FLAGS_sampling_eta);
     o.nominal_windows = absl::GetFlag(FLAGS_nominal_windows);
-    o.optim = Optim();
+    MDF_ASSIGN_OR_RETURN(o.optim, Optim());
     MDF_ASSIGN_OR_RETURN(const auto report, mdf::train::TrainMdf(o));
-    spdlog::info("mdf: {:.1f} steps/s over {:.0f} s", report.steps_per_second,
-                 report.seconds);
+    spdlog::info("mdf: {}", mdf::train::FormatTrainSummary(report));
     return absl::OkStatus();
   }
   return absl::InvalidArgumentError(

@@ -37,6 +37,7 @@
 #include "model/run_job.h"
 #include "model/safetensors.h"
 #include "model/schedule.h"
+#include "model/train/distributed.h"
 #include "model/train/h5_dataset.h"
 #include "model/train/level_sampler.h"
 #include "model/train/torch_modules.h"
@@ -138,12 +139,121 @@ double LearningRate(const OptimOptions& o, int step) {
                               (1 + std::cos(std::numbers::pi * progress)));
 }
 
+// A training batch's loss as a sum of loss terms and their count, so that
+// the batches of several ranks (or emulated ranks) combine into the loss of
+// their union: sum over every batch / count over every batch.
+struct BatchLoss {
+  torch::Tensor sum;    // Scalar, graph attached.
+  torch::Tensor count;  // Scalar float, no graph.
+};
+
 struct LoopHooks {
-  // Loss of one fresh training batch (graph attached).
-  std::function<torch::Tensor()> train_loss;
+  // Training items (MDF: windows; AE: clouds) the batches draw from.
+  int64_t num_items = 0;
+  // Loss of one fresh training batch drawn from `items` (int64 indices of
+  // training items), or from every item when `items` is undefined.
+  std::function<BatchLoss(const torch::Tensor& items)> train_loss;
   // Validation loss with the EMA weights; NaN if there is no valid split.
   std::function<double()> valid_loss;
 };
+
+// The items of shard `shard` of `num_shards`; undefined (= all) for one.
+absl::StatusOr<torch::Tensor> ShardTensor(int64_t num_items, int num_shards,
+                                          int shard) {
+  if (num_shards == 1) return torch::Tensor();
+  MDF_ASSIGN_OR_RETURN(const std::vector<int64_t> items,
+                       ShardItems(num_items, num_shards, shard));
+  return torch::tensor(items, torch::kInt64);
+}
+
+int64_t TotalNumel(const std::vector<torch::Tensor>& params) {
+  int64_t n = 0;
+  for (const auto& p : params) n += p.numel();
+  return n;
+}
+
+// The tensors' values (or gradients; zeros for a tensor without one) into
+// the first TotalNumel(tensors) floats of `buf`, for one collective.
+void PackInto(const std::vector<torch::Tensor>& tensors,
+              std::vector<float>& buf, bool grads) {
+  torch::NoGradGuard no_grad;
+  int64_t off = 0;
+  for (const auto& p : tensors) {
+    torch::Tensor dst = torch::from_blob(buf.data() + off, {p.numel()});
+    const torch::Tensor src = grads ? p.grad() : p.detach();
+    if (src.defined()) {
+      dst.copy_(src.reshape({-1}));
+    } else {
+      dst.zero_();
+    }
+    off += p.numel();
+  }
+}
+
+// Writes `buf` * scale back into the parameters (or their gradients; a
+// parameter without one gets it, so every rank's AdamW sees the same).
+void UnpackFrom(const std::vector<float>& buf, float scale,
+                std::vector<torch::Tensor>& tensors, bool grads) {
+  torch::NoGradGuard no_grad;
+  int64_t off = 0;
+  for (auto& p : tensors) {
+    const torch::Tensor src =
+        torch::from_blob(const_cast<float*>(buf.data()) + off, p.sizes());
+    if (!grads) {
+      p.copy_(src);
+    } else if (p.grad().defined()) {
+      p.mutable_grad().copy_(src).mul_(scale);
+    } else {
+      p.mutable_grad() = src.clone().mul_(scale);
+    }
+    off += p.numel();
+  }
+}
+
+// What every rank of a data-parallel run must agree on before the first
+// step; a mismatch (other flags, data or checkpoint) is an error naming it
+// rather than a hang or a silently wrong step.
+struct Fingerprint {
+  const char* what;
+  double value;
+};
+
+absl::Status CheckRanksAgree(ProcessGroup& group,
+                             const std::vector<Fingerprint>& mine) {
+  std::vector<double> values;
+  for (const auto& f : mine) values.push_back(f.value);
+  MDF_ASSIGN_OR_RETURN(const std::vector<double> all, group.AllGather(values));
+  const size_t n = mine.size();
+  for (size_t i = 0; i < n; ++i) {
+    for (int r = 0; r < group.world_size(); ++r) {
+      const double theirs = all[r * n + i];
+      const double tol = 1e-6 * std::max(1.0, std::abs(mine[i].value));
+      if (std::abs(theirs - mine[i].value) > tol) {
+        return absl::FailedPreconditionError(absl::StrFormat(
+            "data-parallel ranks disagree on %s: rank %d has %.9g, rank %d "
+            "has %.9g (same flags, data and checkpoint on every rank?)",
+            mine[i].what, group.rank(), mine[i].value, r, theirs));
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+double AbsSum(const std::vector<torch::Tensor>& params) {
+  torch::NoGradGuard no_grad;
+  double s = 0.0;
+  for (const auto& p : params) {
+    s += p.detach().to(torch::kFloat64).abs().sum().item<double>();
+  }
+  return s;
+}
+
+// The global CPU generator of torch, swapped between the streams of the
+// emulated ranks (the batch draws use the global generator).
+at::Generator& GlobalGenerator() {
+  static at::Generator gen = at::detail::getDefaultCPUGenerator();
+  return gen;
+}
 
 // Trains `params` (of `net`) with AdamW + warmup/cosine, keeps an EMA of
 // them in `ema_params` (same order), checkpoints to `ckpt_path`.
@@ -153,6 +263,37 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
                                     std::vector<torch::Tensor> ema_params,
                                     const std::string& ckpt_path,
                                     const LoopHooks& hooks) {
+  const int world = o.dist.world_size, rank = o.dist.rank;
+  if (o.emulate_ranks < 1 || (o.emulate_ranks > 1 && world > 1)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--emulate_ranks must be >= 1 and needs a world size of 1, got ",
+        o.emulate_ranks, " with world size ", world));
+  }
+  // Rank 0 (and a single process) writes, shows and validates.
+  const bool leader = rank == 0;
+  std::unique_ptr<ProcessGroup> group;
+  if (world > 1) {
+    spdlog::info("{}: rank {} of {}: joining {}:{}", label, rank, world,
+                 o.dist.master_addr, o.dist.master_port);
+    MDF_ASSIGN_OR_RETURN(group, ProcessGroup::Connect(o.dist));
+    spdlog::info("{}: rank {} of {}: every rank joined", label, rank, world);
+  }
+  // The shards this process draws from: its own rank's, or every emulated
+  // rank's.
+  const int num_shards = world > 1 ? world : o.emulate_ranks;
+  std::vector<int> my_shards;
+  if (world > 1) {
+    my_shards = {rank};
+  } else {
+    for (int s = 0; s < o.emulate_ranks; ++s) my_shards.push_back(s);
+  }
+  std::vector<torch::Tensor> shard_items;
+  for (int s : my_shards) {
+    MDF_ASSIGN_OR_RETURN(torch::Tensor items,
+                         ShardTensor(hooks.num_items, num_shards, s));
+    shard_items.push_back(std::move(items));
+  }
+
   torch::optim::AdamW optim(
       params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
   int start = 0;
@@ -187,8 +328,38 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
     optim.load(optim_in);
     spdlog::info("{}: resumed from {} at step {}", label, ckpt_path, start);
   }
-  // Resumed runs draw a different batch stream than the first run.
-  torch::manual_seed(o.seed * 7919 + start);
+  const int64_t numel = TotalNumel(params);
+  if (group) {
+    // Every rank read the same checkpoint (or none) and builds the same
+    // batches; then rank 0's weights everywhere, so the ranks start equal
+    // even where initialization is not bit-reproducible across machines.
+    MDF_RETURN_IF_ERROR(CheckRanksAgree(
+        *group, {{"the step to start from (resumed checkpoint)", double(start)},
+                 {"the number of parameter tensors", double(params.size())},
+                 {"the number of parameters", double(numel)},
+                 {"--steps", double(o.steps)},
+                 {"--batch_size", double(o.batch_size)},
+                 {"the number of training items", double(hooks.num_items)},
+                 {"the checkpoint's weights (sum of |w|)",
+                  start > 0 ? AbsSum(params) : 0.0}}));
+    std::vector<float> weights(numel);
+    for (auto* set : {&params, &ema_params}) {
+      PackInto(*set, weights, /*grads=*/false);
+      MDF_RETURN_IF_ERROR(group->Broadcast(absl::MakeSpan(weights), 0));
+      UnpackFrom(weights, 1.0f, *set, /*grads=*/false);
+    }
+  }
+  // Resumed runs draw a different batch stream than the first run; each
+  // rank (or emulated rank) its own (rank 0's is the single-process one).
+  std::vector<torch::Tensor> stream_states;
+  if (world > 1) {
+    torch::manual_seed(RankStreamSeed(o.seed, start, rank));
+  } else {
+    for (int s : my_shards) {
+      torch::manual_seed(RankStreamSeed(o.seed, start, s));
+      stream_states.push_back(GlobalGenerator().get_state());
+    }
+  }
   auto save_checkpoint = [&](int step) {
     torch::serialize::OutputArchive out, optim_out;
     out.write("step", torch::tensor(int64_t{step}));
@@ -204,18 +375,57 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
     std::filesystem::rename(tmp, ckpt_path);
   };
 
-  ProgressBar bar(label, o.steps, o.progress);
+  // Gradients, then the batches' loss sum and term count, in one
+  // all-reduce per step.
+  std::vector<float> reduced(group ? numel + 2 : 0);
+  double allreduce_seconds = 0.0;
+
+  ProgressBar bar(label, o.steps, o.progress && leader);
   const auto t0 = std::chrono::steady_clock::now();
   double valid = std::numeric_limits<double>::quiet_NaN();
   int step = start;
   for (; step < o.steps; ++step) {
-    for (auto& group : optim.param_groups()) {
-      static_cast<torch::optim::AdamWOptions&>(group.options())
+    for (auto& group_options : optim.param_groups()) {
+      static_cast<torch::optim::AdamWOptions&>(group_options.options())
           .lr(LearningRate(o, step));
     }
     optim.zero_grad();
-    torch::Tensor loss = hooks.train_loss();
-    loss.backward();
+    double l = 0.0;
+    if (group) {
+      const BatchLoss b = hooks.train_loss(shard_items[0]);
+      // d(sum) here; divided by the count over every rank below, that is
+      // the gradient of the union batch's loss.
+      b.sum.backward();
+      PackInto(params, reduced, /*grads=*/true);
+      reduced[numel] = b.sum.item<float>();
+      reduced[numel + 1] = b.count.item<float>();
+      const auto c0 = std::chrono::steady_clock::now();
+      MDF_RETURN_IF_ERROR(group->AllReduceSum(absl::MakeSpan(reduced)));
+      allreduce_seconds +=
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - c0)
+              .count();
+      const float count = std::max(reduced[numel + 1], 1.0f);
+      UnpackFrom(reduced, 1.0f / count, params, /*grads=*/true);
+      l = reduced[numel] / count;
+    } else if (my_shards.size() == 1) {
+      const BatchLoss b = hooks.train_loss(shard_items[0]);
+      torch::Tensor loss = b.sum / b.count.clamp_min(1.0);
+      loss.backward();
+      l = loss.item<double>();
+    } else {
+      // Emulated ranks: each shard's batch from its rank's stream.
+      torch::Tensor sum, count;
+      for (size_t i = 0; i < my_shards.size(); ++i) {
+        GlobalGenerator().set_state(stream_states[i]);
+        const BatchLoss b = hooks.train_loss(shard_items[i]);
+        stream_states[i] = GlobalGenerator().get_state();
+        sum = sum.defined() ? sum + b.sum : b.sum;
+        count = count.defined() ? count + b.count : b.count;
+      }
+      torch::Tensor loss = sum / count.clamp_min(1.0);
+      loss.backward();
+      l = loss.item<double>();
+    }
     if (o.grad_clip > 0) torch::nn::utils::clip_grad_norm_(params, o.grad_clip);
     optim.step();
     {
@@ -225,18 +435,25 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
         ema_params[i].mul_(decay).add_(params[i].detach(), 1 - decay);
       }
     }
-    const double l = loss.item<double>();
     if (!std::isfinite(l)) {
       return absl::InternalError(absl::StrCat(
           label, ": loss became non-finite at step ", step, "; lower --lr"));
     }
     smoothed = std::isfinite(smoothed) ? 0.98 * smoothed + 0.02 * l : l;
     const bool last = step + 1 == o.steps;
-    if ((o.eval_every > 0 && (step + 1) % o.eval_every == 0) || last) {
+    if (leader &&
+        ((o.eval_every > 0 && (step + 1) % o.eval_every == 0) || last)) {
       valid = hooks.valid_loss();
+      // For time-to-loss measurements (--log_level debug).
+      spdlog::debug(
+          "{}: step {} train {:.5f} valid {:.5f} at {:.2f} s", label, step + 1,
+          smoothed, valid,
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0)
+              .count());
     }
-    if ((o.checkpoint_every > 0 && (step + 1) % o.checkpoint_every == 0) ||
-        (last && o.checkpoint_every > 0)) {
+    if (leader &&
+        ((o.checkpoint_every > 0 && (step + 1) % o.checkpoint_every == 0) ||
+         (last && o.checkpoint_every > 0))) {
       save_checkpoint(step + 1);
     }
     const double secs =
@@ -248,7 +465,7 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
   }
   bar.Finish();
   // No step ran (resumed at the end): still report the model's valid loss.
-  if (start >= o.steps) valid = hooks.valid_loss();
+  if (leader && start >= o.steps) valid = hooks.valid_loss();
   TrainReport r;
   r.steps = step;
   r.train_loss = smoothed;
@@ -257,7 +474,24 @@ absl::StatusOr<TrainReport> RunLoop(const std::string& label,
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0)
           .count();
   r.steps_per_second = r.seconds > 0 ? (step - start) / r.seconds : 0.0;
+  if (group) {
+    // Identical updates keep the ranks' weights identical; check it, since
+    // a rank that diverged would leave rank 0's file silently unrepresentative.
+    MDF_RETURN_IF_ERROR(CheckRanksAgree(
+        *group, {{"the trained weights (sum of |w|)", AbsSum(params)}}));
+    r.world_size = world;
+    r.rank = rank;
+    const int ran = step - start;
+    r.allreduce_seconds_per_step = ran > 0 ? allreduce_seconds / ran : 0.0;
+    r.allreduce_bytes_per_step =
+        static_cast<int64_t>(reduced.size() * sizeof(float));
+  }
   return r;
+}
+
+// Ranks whose batches make one step (batch_size each), emulated or not.
+int DataParallelRanks(const OptimOptions& o) {
+  return o.dist.world_size * o.emulate_ranks;
 }
 
 std::vector<torch::Tensor> TrainableParams(torch::nn::Module& m) {
@@ -472,13 +706,17 @@ absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
   };
   const int P = o.decoder_points;
   LoopHooks hooks;
-  hooks.train_loss = [&] {
+  // Every modality has a cloud per kept frame: the items are the frames.
+  hooks.num_items = train_clouds[0].size(0);
+  hooks.train_loss = [&](const torch::Tensor& items) {
     torch::Tensor total = torch::zeros({});
     for (size_t m = 0; m < config.modalities.size(); ++m) {
       const torch::Tensor& all = train_clouds[m];
       const int64_t N = all.size(1);
-      const torch::Tensor pick =
-          torch::randint(all.size(0), {o.optim.batch_size}, torch::kInt64);
+      torch::Tensor pick =
+          torch::randint(items.defined() ? items.size(0) : all.size(0),
+                         {o.optim.batch_size}, torch::kInt64);
+      if (items.defined()) pick = items.index_select(0, pick);
       const torch::Tensor idx = torch::randperm(N, torch::kInt64)
                                     .narrow(0, 0, std::min<int64_t>(P, N));
       const torch::Tensor levels =
@@ -488,7 +726,9 @@ absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
       CloudAutoencoder ae = net->cloud(config.modalities[m].name);
       total = total + ae_loss(ae, all.index_select(0, pick), levels, idx, eps);
     }
-    return total;
+    // A mean over a batch of batch_size clouds: one term per batch (every
+    // rank's batch has the same size).
+    return BatchLoss{total, torch::ones({})};
   };
   // Fixed validation draws (RunLoop reseeds the global generator after).
   std::vector<std::tuple<torch::Tensor, torch::Tensor, torch::Tensor>> vfixed;
@@ -524,6 +764,11 @@ absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
       RunLoop("ae", o.optim, TrainableParams(*net), TrainableParams(*ema),
               CheckpointPath(o.out_path), hooks));
   report.num_train_windows = train_clouds[0].size(0);
+  if (o.optim.dist.rank != 0) {
+    spdlog::info("ae: rank {} done; rank 0 writes {}", o.optim.dist.rank,
+                 o.out_path);
+    return report;
+  }
 
   const nlohmann::json provenance = {
       {"stage", "ae"},
@@ -534,6 +779,7 @@ absl::StatusOr<TrainReport> TrainAutoencoderImpl(const AeOptions& o) {
       {"seed", o.optim.seed},
       {"steps", report.steps},
       {"batch_size", o.optim.batch_size},
+      {"ranks", DataParallelRanks(o.optim)},
       {"lr", o.optim.lr},
       {"decoder_points", P},
       {"train_loss", report.train_loss},
@@ -938,7 +1184,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
     const torch::Tensor cell =
         torch::zeros({B, T, M}).index_add_(2, dim_to_mod, se) * cell_norm;
     const torch::Tensor mask = (draw.loss & avail).to(torch::kFloat32);
-    return (cell * mask).sum() / mask.sum().clamp_min(1.0);
+    return BatchLoss{(cell * mask).sum(), mask.sum()};
   };
 
   SamplerSpec sampler;
@@ -963,9 +1209,12 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   }
   LoopHooks hooks;
   const int64_t B = o.optim.batch_size;
-  hooks.train_loss = [&] {
-    const torch::Tensor pick =
-        torch::randint(tw.starts.size(0), {B}, torch::kInt64);
+  hooks.num_items = tw.starts.size(0);
+  hooks.train_loss = [&](const torch::Tensor& items) {
+    torch::Tensor pick =
+        torch::randint(items.defined() ? items.size(0) : tw.starts.size(0), {B},
+                       torch::kInt64);
+    if (items.defined()) pick = items.index_select(0, pick);
     const torch::Tensor starts = tw.starts.index_select(0, pick);
     torch::Tensor lengths = torch::full({B}, T, torch::kInt64);
     if (o.short_window_fraction > 0 && T > 2) {
@@ -992,8 +1241,9 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
   hooks.valid_loss = [&]() -> double {
     if (!v_starts.defined()) return std::numeric_limits<double>::quiet_NaN();
     torch::NoGradGuard no_grad;
-    return batch_loss(ema->mdf, vw, v_starts, v_lengths, v_draw, v_eps)
-        .item<double>();
+    const BatchLoss b =
+        batch_loss(ema->mdf, vw, v_starts, v_lengths, v_draw, v_eps);
+    return (b.sum / b.count.clamp_min(1.0)).item<double>();
   };
   spdlog::info(
       "mdf: {} train windows ({} episodes), {} valid windows; D={} M={} "
@@ -1006,6 +1256,11 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       RunLoop("mdf", o.optim, TrainableParams(*net->mdf),
               TrainableParams(*ema->mdf), CheckpointPath(o.out_path), hooks));
   report.num_train_windows = tw.starts.size(0);
+  if (o.optim.dist.rank != 0) {
+    spdlog::info("mdf: rank {} done; rank 0 writes {}", o.optim.dist.rank,
+                 o.out_path);
+    return report;
+  }
 
   // Where the demonstrations came from: their seeds and the cell's config.
   int64_t seed_min = std::numeric_limits<int64_t>::max(), seed_max = -1;
@@ -1030,6 +1285,7 @@ absl::StatusOr<TrainReport> TrainMdfImpl(const MdfOptions& o) {
       {"seed", o.optim.seed},
       {"steps", report.steps},
       {"batch_size", o.optim.batch_size},
+      {"ranks", DataParallelRanks(o.optim)},
       {"lr", o.optim.lr},
       {"warmup_steps", o.optim.warmup_steps},
       {"weight_decay", o.optim.weight_decay},
@@ -1155,6 +1411,24 @@ absl::Status ExtractAutoencoder(const std::string& model_path,
       config.provenance.value("ae_provenance", nlohmann::json::object());
   provenance["extracted_from"] = model_path;
   return WriteAeFile(out_path, tensors, config, config.env, provenance);
+}
+
+std::string FormatTrainSummary(const TrainReport& r) {
+  std::string s = absl::StrFormat("%.2f steps/s over %.0f s",
+                                  r.steps_per_second, r.seconds);
+  if (r.world_size > 1) {
+    const double step_s = r.steps_per_second > 0 ? 1.0 / r.steps_per_second : 0;
+    const double ring = 2.0 * (r.world_size - 1) / r.world_size;
+    absl::StrAppendFormat(
+        &s,
+        "; rank %d of %d: all-reduce %.2f ms/step (%.0f %% of a step), "
+        "%.3f MB/step payload (ring: %.3f MB sent and received)",
+        r.rank, r.world_size, 1e3 * r.allreduce_seconds_per_step,
+        step_s > 0 ? 100.0 * r.allreduce_seconds_per_step / step_s : 0.0,
+        r.allreduce_bytes_per_step / 1e6,
+        ring * r.allreduce_bytes_per_step / 1e6);
+  }
+  return s;
 }
 
 absl::StatusOr<TrainReport> TrainAutoencoder(const AeOptions& options) {

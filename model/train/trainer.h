@@ -25,6 +25,17 @@
 // stats (Eigen engine, sweeping, on valid windows) written into the model
 // file so the server can z-score.
 //
+// Data parallelism (OptimOptions::dist, distributed.h): world_size
+// processes (ranks) each draw batch_size windows (clouds) per step from their
+// own shard of the training set with their own random stream; the loss sums
+// and loss-term counts of every rank's batch are summed over the ranks, so
+// a step is the step one process would take on the union of their batches
+// (world_size * batch_size): the same loss, the same AdamW update on every
+// rank. Every rank reads the data and the checkpoint; rank 0 alone writes
+// the checkpoint and the output file, shows the progress bar and computes
+// the validation loss (the EMA weights are the same on every rank, so the
+// others would only repeat it; their TrainReport::valid_loss is NaN).
+//
 // Threads: torch uses `threads` intra-op threads; call SetTorchThreads.
 #ifndef MDF_MODEL_TRAIN_TRAINER_H_
 #define MDF_MODEL_TRAIN_TRAINER_H_
@@ -36,6 +47,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "model/config.h"
+#include "model/train/distributed.h"
 
 namespace mdf::train {
 
@@ -62,6 +74,14 @@ struct OptimOptions {
   int eval_every = 250;        // Steps between validation losses.
   bool progress = true;        // One-line progress bar on stderr.
   uint64_t seed = 0;
+  // This process's rank in a data-parallel run (see the top of this file);
+  // world_size 1: one process, no process group.
+  DistOptions dist;
+  // One process trains exactly as this many ranks would: each step draws
+  // every rank's shard batch from that rank's stream and steps once on
+  // their union — a data-parallel run (or the resumption of its checkpoint)
+  // reproduced on one machine. 1 = off; only with dist.world_size 1.
+  int emulate_ranks = 1;
 };
 
 struct AeOptions {
@@ -154,7 +174,19 @@ struct TrainReport {
   double seconds = 0.0;     // Wall time of this call.
   double steps_per_second = 0.0;
   int64_t num_train_windows = 0;  // MDF: windows; AE: clouds.
+  // Data parallelism: ranks, this rank, and per step the mean wall time in
+  // the gradient all-reduce (including the wait for slower ranks) and the
+  // payload this rank contributed (a ring all-reduce sends and receives
+  // 2 (W - 1) / W times it). 0 for a single process.
+  int world_size = 1;
+  int rank = 0;
+  double allreduce_seconds_per_step = 0.0;
+  int64_t allreduce_bytes_per_step = 0;
 };
+
+// The one-line summary the trainer logs at the end: steps/s, wall time and,
+// for a data-parallel run, the all-reduce time and bytes per step.
+std::string FormatTrainSummary(const TrainReport& report);
 
 // Sets torch's intra-op threads and OPENBLAS_NUM_THREADS=1 (two thread pools
 // on two cores oversubscribe, TOOLCHAIN.md). Call before any training.

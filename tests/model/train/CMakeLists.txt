@@ -63,6 +63,15 @@ if(MDF_BUILD_TRAINING AND TARGET mdf_train)
     LABELS unit)
 endif()
 
+if(MDF_BUILD_TRAINING AND TARGET mdf_train AND TARGET mdf_train_cli)
+  # Two `mdf_train` processes per case (one per rank) on 127.0.0.1: run each
+  # case alone, so the ranks do not compete with other tests for the cores.
+  mdf_add_test(data_parallel_test SOURCES data_parallel_test.cc
+    DEPS mdf::mdf_train mdf::mdf_train_data mdf::mdf_common_testing
+    LABELS unit TIMEOUT 300 RUN_SERIAL)
+  add_dependencies(data_parallel_test mdf_train_cli)
+endif()
+
 if(MDF_BUILD_TRAINING AND TARGET mdf_train)
   mdf_add_test(level_sampler_test SOURCES level_sampler_test.cc
     DEPS mdf::mdf_train mdf::mdf_common_testing
