@@ -3,8 +3,12 @@
 
 Catches what yamllint cannot: missing required fields, probes pointing at
 ports the container does not expose, Services and PDBs/HPAs whose selectors or
-targets match nothing, kustomization resources that do not exist. Exits 1 with
-one line per problem. Uses only python3-yaml (Debian).
+targets match nothing, kustomization resources that do not exist, and
+data-parallel training Jobs whose ranks could not meet (rank count, rank
+index, rendezvous Service and address). Manifests in a kustomize folder that
+its kustomization does not list (applied on their own with kubectl apply -f)
+are checked too, against the folder's objects. Exits 1 with one line per
+problem. Uses only python3-yaml (Debian).
 """
 import pathlib
 import sys
@@ -39,6 +43,7 @@ def pod_specs(doc):
 def check_dir(directory, problems):
     kustomization = directory / "kustomization.yaml"
     docs = []
+    listed = set()
     if kustomization.exists():
         kust = yaml.safe_load(kustomization.read_text())
         for res in kust.get("resources", []):
@@ -46,10 +51,13 @@ def check_dir(directory, problems):
             if not path.exists():
                 problems.append(f"{kustomization}: resource {res} does not exist")
                 continue
+            listed.add(path.resolve())
             docs += [(path, d) for d in yaml.safe_load_all(path.read_text()) if d]
-    else:
-        for path in sorted(directory.glob("*.yaml")):
-            docs += [(path, d) for d in yaml.safe_load_all(path.read_text()) if d]
+    # The rest (all of them without a kustomization): standalone manifests.
+    for path in sorted(directory.glob("*.yaml")):
+        if path == kustomization or path.resolve() in listed:
+            continue
+        docs += [(path, d) for d in yaml.safe_load_all(path.read_text()) if d]
 
     for path, doc in docs:
         for field in ("apiVersion", "kind", "metadata.name"):
@@ -114,6 +122,8 @@ def check_dir(directory, problems):
                 problems.append(f"{path}: mdf_server.flags lacks --{flag}=0.0.0.0:{port} "
                                 "(the server binds 127.0.0.1 by default)")
 
+    check_rendezvous(docs, problems)
+
     deployments = {n: l for n, (k, l) in workloads.items() if k == "Deployment"}
     container_ports = set()
     for _, doc in docs:
@@ -126,9 +136,13 @@ def check_dir(directory, problems):
         kind = doc["kind"]
         if kind in ("Service", "PodDisruptionBudget"):
             selector = get(doc, "spec.selector") if kind == "Service" else get(doc, "spec.selector.matchLabels")
+            # A Service may front Job pods (a training Job's rendezvous).
+            targets = workloads.values() if kind == "Service" else (
+                (k, l) for k, l in workloads.values() if k == "Deployment")
             if selector and not any(all(l.get(k) == v for k, v in selector.items())
-                                    for l in deployments.values()):
-                problems.append(f"{path}: {kind} selector {selector} matches no Deployment")
+                                    for _, l in targets):
+                problems.append(f"{path}: {kind} selector {selector} matches no "
+                                f"{'Deployment or Job' if kind == 'Service' else 'Deployment'}")
             if kind == "Service":
                 for p in doc["spec"]["ports"]:
                     if p.get("targetPort", p["port"]) not in container_ports:
@@ -138,6 +152,60 @@ def check_dir(directory, problems):
             if target not in deployments:
                 problems.append(f"{path}: HPA targets missing Deployment {target}")
     return len(docs)
+
+
+def env_of(container):
+    return {e["name"]: e for e in container.get("env", [])}
+
+
+def check_rendezvous(docs, problems):
+    """A Job whose containers set WORLD_SIZE is a data-parallel training run
+    (mdf_train, PyTorch's launch variables): its ranks only meet if there is
+    one pod per rank, all at once, each with its own RANK, and rank 0 has a
+    stable name on a headless Service."""
+    services = {d["metadata"]["name"]: d for _, d in docs if d["kind"] == "Service"}
+    for path, doc in docs:
+        if doc["kind"] != "Job":
+            continue
+        spec, template = doc["spec"], doc["spec"]["template"]
+        for c in template["spec"]["containers"]:
+            env = env_of(c)
+            if "WORLD_SIZE" not in env:
+                continue
+            where = f"{path}: {doc['metadata']['name']}/{c['name']}"
+            try:
+                world = int(env["WORLD_SIZE"].get("value", ""))
+            except ValueError:
+                problems.append(f"{where}: WORLD_SIZE must be a literal integer")
+                continue
+            if spec.get("completionMode") != "Indexed":
+                problems.append(f"{where}: a data-parallel Job needs completionMode: Indexed "
+                                "(the completion index is the rank)")
+            for field in ("completions", "parallelism"):
+                if spec.get(field) != world:
+                    problems.append(f"{where}: spec.{field} is {spec.get(field)}, WORLD_SIZE is "
+                                    f"{world} (every rank must run at once)")
+            rank = get(env.get("RANK", {}), "valueFrom.fieldRef.fieldPath") or ""
+            if "job-completion-index" not in rank:
+                problems.append(f"{where}: RANK must come from the completion index "
+                                "(fieldRef metadata.annotations['batch.kubernetes.io/job-completion-index'])")
+            sub = get(template, "spec.subdomain")
+            svc = services.get(sub)
+            if svc is None or get(svc, "spec.clusterIP") != "None":
+                problems.append(f"{where}: spec.template.spec.subdomain must name a headless "
+                                f"Service (clusterIP: None) in the same folder, got {sub}")
+            else:
+                labels = get(template, "metadata.labels") or {}
+                if any(labels.get(k) != v for k, v in (get(svc, "spec.selector") or {}).items()):
+                    problems.append(f"{where}: Service {sub} does not select the Job's pods")
+                ports = {p.get("port") for p in svc["spec"].get("ports", [])}
+                master_port = env.get("MASTER_PORT", {}).get("value")
+                if master_port is None or int(master_port) not in ports:
+                    problems.append(f"{where}: MASTER_PORT {master_port} is not a port of Service {sub}")
+            master = env.get("MASTER_ADDR", {}).get("value", "")
+            expected = f"{doc['metadata']['name']}-0.{sub}"
+            if master != expected and not master.startswith(expected + "."):
+                problems.append(f"{where}: MASTER_ADDR is '{master}', rank 0's pod is {expected}")
 
 
 def main():

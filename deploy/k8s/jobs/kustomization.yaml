@@ -4,6 +4,8 @@
 #          volume (the trainer reads the shards together, DEPLOY.md).
 # eval:    closed-loop evaluation against the served model, one JSON report
 #          per index; merge with scripts/merge_eval_reports.py.
+# train-job.yaml (data-parallel training on the collected shards) is not
+# listed: it is applied on its own once collect is complete (DEPLOY.md §4).
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 labels:
