@@ -40,3 +40,10 @@ endif()
 mdf_add_executable(mdf_pointcloud_bench
   SOURCES pointcloud_bench.cc
   DEPS mdf_model mdf_pointcloud mdf_client benchmark::benchmark)
+
+if(TARGET mdf_train)
+  # The data-parallel trainer's gradient all-reduce alone (Gloo, loopback).
+  mdf_add_executable(mdf_allreduce_bench
+    SOURCES allreduce_bench.cc
+    DEPS mdf_train benchmark::benchmark)
+endif()
