@@ -2,8 +2,8 @@
 // rank, meeting on a TCPStore on 127.0.0.1: two ranks end with the weights
 // one process gets on the union of their batches (the doubled batch), a
 // resumed run continues from the shared checkpoint, ranks that disagree on
-// it are refused, and a rank that dies or never joins makes the other fail
-// with a clear error in time instead of hanging.
+// it or on the optimizer's flags are refused, and a rank that dies or never
+// joins makes the other fail with a clear error in time instead of hanging.
 #include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -359,6 +359,21 @@ TEST_F(DataParallelTest, RanksThatSeeDifferentCheckpointsAreRefused) {
   EXPECT_THAT(ReadFile(r0.log),
               AllOf(HasSubstr("ranks disagree on the step to start from"),
                     HasSubstr("rank 0 has 4"), HasSubstr("rank 1 has 0")));
+}
+
+TEST_F(DataParallelTest, RanksWithDifferentOptimizerFlagsAreRefused) {
+  const int port = FreeLoopbackPort();
+  auto flags = MdfFlags(Path("lr.safetensors"));
+  flags.push_back("--dist_timeout_s=60");
+  auto other = flags;
+  other.push_back("--lr=0.002");
+  const Rank r0 = Spawn(flags, RankEnv(0, 2, port), Path("lr.rank0.log"));
+  const Rank r1 = Spawn(other, RankEnv(1, 2, port), Path("lr.rank1.log"));
+  EXPECT_EQ(Wait(r0, std::chrono::seconds(60)), 1);
+  EXPECT_EQ(Wait(r1, std::chrono::seconds(60)), 1);
+  EXPECT_THAT(ReadFile(r1.log), AllOf(HasSubstr("ranks disagree on --lr"),
+                                      HasSubstr("rank 1 has 0.002")));
+  EXPECT_FALSE(std::filesystem::exists(Path("lr.safetensors")));
 }
 
 TEST_F(DataParallelTest, ARankThatDiesFailsTheOtherWithAClearError) {
