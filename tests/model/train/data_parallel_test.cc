@@ -166,6 +166,12 @@ class DataParallelTest : public ::testing::Test {
     ASSERT_THAT(WriteSynthDataset(data_, so), IsOk());
   }
 
+  // The logs are in the failures' messages; nothing else is worth keeping.
+  static void TearDownTestSuite() {
+    std::error_code ignored;
+    std::filesystem::remove_all(dir_, ignored);
+  }
+
   static std::string Path(const std::string& name) { return dir_ + "/" + name; }
 
   // A small MDF without point clouds (no stage-1 file needed).
