@@ -34,6 +34,11 @@ struct Child {
   FILE* log = nullptr;
 };
 
+// The servers' drain deadline unless a test sets its own: generous, so that
+// in-flight work finishes under sanitizers on a loaded machine (ASan makes
+// the slow model's calls several times slower).
+constexpr int kDrainDeadlineS = 60;
+
 // Starts mdf_server (with `extra_flags`) and reads its log up to the first
 // line holding `until` ("listening grpc_port=" also parses the port).
 Child StartServer(const std::string& repository,
@@ -43,7 +48,7 @@ Child StartServer(const std::string& repository,
   std::vector<std::string> args = {
       binary, "--grpc_address=127.0.0.1:0",
       "--metrics_address=", "--model_repository=" + repository,
-      "--drain_deadline_s=20"};
+      absl::StrCat("--drain_deadline_s=", kDrainDeadlineS)};
   args.insert(args.end(), extra_flags.begin(), extra_flags.end());
   std::vector<char*> argv;
   for (std::string& a : args) argv.push_back(a.data());
@@ -126,7 +131,7 @@ TEST(SigtermDrainTest, InFlightCallsFinishAndTheServerExitsZero) {
   ASSERT_EQ(waitpid(child.pid, &status, 0), child.pid);
   EXPECT_TRUE(WIFEXITED(status));
   EXPECT_EQ(WEXITSTATUS(status), 0);
-  EXPECT_LT(absl::Now() - term, absl::Seconds(20));
+  EXPECT_LT(absl::Now() - term, absl::Seconds(kDrainDeadlineS));
   log_reader.join();
   fclose(child.log);
 }
@@ -238,7 +243,7 @@ TEST(SigtermDrainTest, OpenStreamGetsItsChunkInProgressThenEndsUnavailable) {
   client.reset();
 
   EXPECT_EQ(WaitForExit(child), 0);
-  // Drained once the chunk was out: the grace (1 s), not the 20 s deadline.
+  // Drained once the chunk was out: the grace (1 s), not the drain deadline.
   EXPECT_LT(absl::Now() - chunk_at, absl::Seconds(5));
   const std::string& text = log.Join();
   EXPECT_EQ(text.find("drain deadline passed"), std::string::npos) << text;
