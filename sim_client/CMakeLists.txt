@@ -19,7 +19,7 @@ target_include_directories(mdf_bullet64 SYSTEM INTERFACE ${_bt_inc})
 
 mdf_add_library(mdf_sim
   SOURCES world.cc controller.cc camera.cc cell.cc expert.cc dataset.cc render.cc
-          plot.cc score_plot.cc
+          plot.cc score_plot.cc eval_stats.cc
   DEPS mdf_bullet64 mdf::mdf_common mdf::mdf_pointcloud Eigen3::Eigen
        absl::status absl::statusor nlohmann_json::nlohmann_json
   PRIVATE_DEPS absl::strings ${HDF5_C_LIBRARIES} PNG::PNG)
@@ -37,7 +37,8 @@ set_target_properties(mdf_sim_main PROPERTIES OUTPUT_NAME mdf_sim)
 # gRPC.
 if(TARGET mdf_client)
   mdf_add_library(mdf_sim_runner
-    SOURCES closed_loop.cc offline_eval.cc
+    SOURCES closed_loop.cc offline_eval.cc anomaly_injection.cc anomaly_sweep.cc
+            state_baselines.cc
     DEPS mdf::mdf_sim mdf::mdf_client mdf::mdf_proto nlohmann_json::nlohmann_json
     PRIVATE_DEPS mdf::mdf_common absl::strings absl::str_format
                  absl::synchronization absl::time Threads::Threads)
@@ -48,6 +49,6 @@ if(TARGET mdf_client)
          absl::strings absl::time)
   mdf_add_executable(mdf_offline_eval
     SOURCES mdf_offline_eval_main.cc
-    DEPS mdf_sim_runner mdf::mdf_client mdf::mdf_common absl::flags
+    DEPS mdf_sim_runner mdf::mdf_client mdf::mdf_common mdf::mdf_model absl::flags
          absl::flags_parse absl::flags_usage absl::strings absl::time)
 endif()

@@ -18,6 +18,7 @@
 #include "absl/time/time.h"
 #include "common/logging.h"
 #include "common/status_macros.h"
+#include "sim_client/eval_stats.h"
 #include "sim_client/expert.h"
 
 namespace mdf::sim {
@@ -955,17 +956,10 @@ Summary Summarize(const std::vector<EpisodeResult>& results) {
                      r.chunk_latency_s.end());
   }
   if (s.episodes > 0) {
-    // Wilson score interval, z = 1.96 (Wilson 1927).
-    const double n = s.episodes;
-    const double p = s.successes / n;
-    const double z = 1.96;
-    const double denom = 1.0 + z * z / n;
-    const double centre = (p + z * z / (2 * n)) / denom;
-    const double half =
-        z * std::sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom;
-    s.success_rate = p;
-    s.ci95_low = std::max(0.0, centre - half);
-    s.ci95_high = std::min(1.0, centre + half);
+    const Interval ci = WilsonInterval(s.successes, s.episodes);
+    s.success_rate = static_cast<double>(s.successes) / s.episodes;
+    s.ci95_low = ci.low;
+    s.ci95_high = ci.high;
   }
   if (s.successes > 0) s.mean_insertion_s = insertion / s.successes;
   std::vector<double> charged;

@@ -11,6 +11,7 @@
 #include "common/status_macros.h"
 #include "sim_client/closed_loop.h"
 #include "sim_client/render.h"
+#include "sim_client/world.h"
 
 namespace mdf::sim {
 namespace {
@@ -60,8 +61,7 @@ std::vector<float> VectorValues(const mdf::v1::Frame& frame,
 
 // Per-dimension standard deviation of each vector modality over all frames
 // of `episodes` (floored at 1e-6), for the reconstruction baseline's error.
-std::map<std::string, std::vector<double>> VectorStd(
-    const std::vector<EpisodeRecord>& episodes) {
+VectorStdMap VectorStd(const std::vector<EpisodeRecord>& episodes) {
   std::map<std::string, int> dims = {
       {"wrench", 6}, {"proprio", kProprioDim}, {"action", 6}, {"reward", 1}};
   std::map<std::string, std::vector<double>> out;
@@ -224,6 +224,125 @@ void InjectWrenchNoise(mdf::v1::Frame& frame, const std::vector<double>& sigma,
   w->set_tz(w->tz() + s(5));
 }
 
+namespace {
+
+// Whether the frame carries modality `name` (what the server encodes).
+bool Carries(const mdf::v1::Frame& f, const std::string& name) {
+  if (name == "pcd_partial") return f.pcd_partial().num_points() > 0;
+  if (name == "pcd_full") return f.pcd_full().num_points() > 0;
+  if (name == "wrench") return f.has_wrench();
+  if (name == "proprio") return f.proprio().values_size() > 0;
+  if (name == "action") return f.action().values_size() > 0;
+  if (name == "reward") return f.has_reward();
+  return false;
+}
+
+// Reconstruction error of every carried cell: each inpainted by Sample from
+// every other carried cell (cells the frames do not carry are discarded).
+absl::StatusOr<std::vector<double>> ReconstructionMap(
+    client::MdfClient& client, const mdf::v1::ModelInfo& info,
+    const std::vector<mdf::v1::Frame>& frames, const std::vector<bool>& carried,
+    const VectorStdMap& vector_std, const ScoreMapOptions& o) {
+  const int T = static_cast<int>(frames.size());
+  const int M = info.modalities_size();
+  std::vector<double> scores(static_cast<size_t>(T) * M,
+                             std::numeric_limits<double>::quiet_NaN());
+  for (int t = 0; t < T; ++t) {
+    for (int m = 0; m < M; ++m) {
+      if (!carried[m]) continue;
+      const std::string& name = info.modalities(m).name();
+      mdf::v1::SampleRequest req;
+      for (const auto& f : frames) *req.add_frames() = f;
+      for (int mm = 0; mm < M; ++mm) {
+        mdf::v1::ModalityBlocks* b = req.add_blocks();
+        b->set_modality(info.modalities(mm).name());
+        for (int tt = 0; tt < T; ++tt) {
+          b->add_roles(!carried[mm]         ? mdf::v1::CELL_ROLE_DISCARD
+                       : tt == t && mm == m ? mdf::v1::CELL_ROLE_TARGET
+                                            : mdf::v1::CELL_ROLE_CONDITION);
+        }
+      }
+      req.mutable_sampling()->set_steps(o.reconstruction_steps);
+      req.mutable_sampling()->set_eta(0.0f);  // deterministic DDIM
+      req.mutable_sampling()->set_seed(o.reconstruction_seed + t * M + m);
+      const bool cloud =
+          info.modalities(m).kind() == mdf::v1::MODALITY_KIND_POINT_CLOUD;
+      req.set_decode_clouds(cloud);
+      MDF_ASSIGN_OR_RETURN(const mdf::v1::SampleResponse resp,
+                           client.Sample(req));
+      if (resp.targets_size() != 1) {
+        return absl::InternalError("Sample returned != 1 target");
+      }
+      const mdf::v1::CellValue& v = resp.targets(0);
+      double err = 0;
+      if (cloud) {
+        const mdf::v1::PointCloud& observed =
+            name == "pcd_full" ? frames[t].pcd_full() : frames[t].pcd_partial();
+        err = ChamferDistance(UnpackCloud(v.decoded_cloud()),
+                              UnpackCloud(observed));
+      } else {
+        const std::vector<float> x = VectorValues(frames[t], name);
+        const auto it = vector_std.find(name);
+        if (x.size() != static_cast<size_t>(v.values_size()) ||
+            it == vector_std.end()) {
+          return absl::InternalError(
+              absl::StrCat("no observed value for ", name));
+        }
+        for (size_t k = 0; k < x.size(); ++k) {
+          const double d = (v.values(k) - x[k]) / it->second[k];
+          err += d * d;
+        }
+        err /= static_cast<double>(x.size());
+      }
+      scores[t * M + m] = err;
+    }
+  }
+  return scores;
+}
+
+}  // namespace
+
+VectorStdMap VectorModalityStd(const std::vector<EpisodeRecord>& episodes) {
+  return VectorStd(episodes);
+}
+
+absl::StatusOr<std::vector<double>> ScoreWindowMap(
+    client::MdfClient& client, const mdf::v1::ModelInfo& info,
+    const std::vector<mdf::v1::Frame>& frames, ScoreMethod method,
+    const VectorStdMap& vector_std, const ScoreMapOptions& o) {
+  if (frames.empty()) return absl::InvalidArgumentError("no frames to score");
+  const int T = static_cast<int>(frames.size());
+  const int M = info.modalities_size();
+  std::vector<bool> carried(M);
+  for (int m = 0; m < M; ++m) {
+    carried[m] = Carries(frames[0], info.modalities(m).name());
+  }
+  if (method == ScoreMethod::kReconstruction) {
+    return ReconstructionMap(client, info, frames, carried, vector_std, o);
+  }
+  mdf::v1::ScoreAnomalyRequest req;
+  for (const auto& f : frames) *req.add_frames() = f;
+  req.set_method(method == ScoreMethod::kSweeping
+                     ? mdf::v1::ANOMALY_METHOD_SWEEPING
+                     : mdf::v1::ANOMALY_METHOD_GLOBAL);
+  req.set_num_draws(o.draws);
+  for (const int level : o.levels) req.add_levels(level);
+  req.set_seed(o.seed);
+  MDF_ASSIGN_OR_RETURN(const mdf::v1::ScoreAnomalyResponse resp,
+                       client.ScoreAnomaly(req));
+  if (resp.map().scores_size() != T * M) {
+    return absl::InternalError("ScoreAnomaly returned a wrong-size map");
+  }
+  std::vector<double> scores(static_cast<size_t>(T) * M);
+  for (int i = 0; i < T * M; ++i) {
+    // Cells the frames do not carry are no candidates, whatever the server
+    // reports for them.
+    scores[i] = carried[i % M] ? resp.map().scores(i)
+                               : std::numeric_limits<double>::quiet_NaN();
+  }
+  return scores;
+}
+
 absl::StatusOr<nlohmann::json> RunAnomalyEval(
     client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
     const AnomalyEvalOptions& o) {
@@ -282,73 +401,20 @@ absl::StatusOr<nlohmann::json> RunAnomalyEval(
       win.injected.m = m_wrench;
       InjectWrenchNoise(frames[win.injected.t], wrench_sigma, rng);
     }
+    ScoreMapOptions so;
+    so.draws = o.draws;
+    so.levels = o.levels;
+    so.reconstruction_steps = o.reconstruction_steps;
+    so.seed = o.seed + static_cast<uint64_t>(w);
+    so.reconstruction_seed = o.seed + 7919u * w;
     for (const std::string& method : methods) {
-      std::vector<double> scores(static_cast<size_t>(T) * M, 0.0);
-      if (method != "reconstruction") {
-        mdf::v1::ScoreAnomalyRequest req;
-        for (const auto& f : frames) *req.add_frames() = f;
-        req.set_method(method == "sweeping" ? mdf::v1::ANOMALY_METHOD_SWEEPING
-                                            : mdf::v1::ANOMALY_METHOD_GLOBAL);
-        req.set_num_draws(o.draws);
-        for (const int level : o.levels) req.add_levels(level);
-        req.set_seed(o.seed + static_cast<uint64_t>(w));
-        MDF_ASSIGN_OR_RETURN(const mdf::v1::ScoreAnomalyResponse resp,
-                             client.ScoreAnomaly(req));
-        if (resp.map().scores_size() != T * M) {
-          return absl::InternalError("ScoreAnomaly returned a wrong-size map");
-        }
-        for (int i = 0; i < T * M; ++i) scores[i] = resp.map().scores(i);
-      } else {
-        // Inpaint each cell from all the others; error vs the observed value.
-        for (int t = 0; t < T; ++t) {
-          for (int m = 0; m < M; ++m) {
-            mdf::v1::SampleRequest req;
-            for (const auto& f : frames) *req.add_frames() = f;
-            for (int mm = 0; mm < M; ++mm) {
-              mdf::v1::ModalityBlocks* b = req.add_blocks();
-              b->set_modality(names[mm]);
-              for (int tt = 0; tt < T; ++tt) {
-                b->add_roles(tt == t && mm == m ? mdf::v1::CELL_ROLE_TARGET
-                                                : mdf::v1::CELL_ROLE_CONDITION);
-              }
-            }
-            req.mutable_sampling()->set_steps(o.reconstruction_steps);
-            req.mutable_sampling()->set_eta(0.0f);  // deterministic DDIM
-            req.mutable_sampling()->set_seed(o.seed + 7919u * w + t * M + m);
-            const bool cloud =
-                info.modalities(m).kind() == mdf::v1::MODALITY_KIND_POINT_CLOUD;
-            req.set_decode_clouds(cloud);
-            MDF_ASSIGN_OR_RETURN(const mdf::v1::SampleResponse resp,
-                                 client.Sample(req));
-            if (resp.targets_size() != 1) {
-              return absl::InternalError("Sample returned != 1 target");
-            }
-            const mdf::v1::CellValue& v = resp.targets(0);
-            double err = 0;
-            if (cloud) {
-              const mdf::v1::PointCloud& observed =
-                  names[m] == "pcd_full" ? frames[t].pcd_full()
-                                         : frames[t].pcd_partial();
-              err = ChamferDistance(UnpackCloud(v.decoded_cloud()),
-                                    UnpackCloud(observed));
-            } else {
-              const std::vector<float> x = VectorValues(frames[t], names[m]);
-              const auto it = data_std.find(names[m]);
-              if (x.size() != static_cast<size_t>(v.values_size()) ||
-                  it == data_std.end()) {
-                return absl::InternalError(
-                    absl::StrCat("no observed value for ", names[m]));
-              }
-              for (size_t k = 0; k < x.size(); ++k) {
-                const double d = (v.values(k) - x[k]) / it->second[k];
-                err += d * d;
-              }
-              err /= static_cast<double>(x.size());
-            }
-            scores[t * M + m] = err;
-          }
-        }
-      }
+      const ScoreMethod sm = method == "sweeping" ? ScoreMethod::kSweeping
+                             : method == "global"
+                                 ? ScoreMethod::kGlobal
+                                 : ScoreMethod::kReconstruction;
+      MDF_ASSIGN_OR_RETURN(
+          std::vector<double> scores,
+          ScoreWindowMap(client, info, frames, sm, data_std, so));
       win.scores.push_back(std::move(scores));
     }
     windows.push_back(std::move(win));
@@ -435,8 +501,10 @@ absl::StatusOr<nlohmann::json> RunStateEval(
     return absl::InvalidArgumentError("state eval: no usable episode");
   }
   std::mt19937_64 rng(o.seed);
-  std::vector<double> estimate_cd, partial_cd;
+  // Method name → per-window Chamfer and F-score.
+  std::map<std::string, std::vector<double>> chamfer, fscore;
   nlohmann::json per_window = nlohmann::json::array();
+  std::vector<HolePanel> hole_panels;
   for (int w = 0; w < o.windows; ++w) {
     const EpisodeRecord& e = *usable[w % usable.size()];
     std::uniform_int_distribution<int> start_d(1, e.length - o.history);
@@ -456,39 +524,77 @@ absl::StatusOr<nlohmann::json> RunStateEval(
       return absl::InternalError("EstimateState returned no decoded cloud");
     }
     const int newest = start + o.history - 1;
-    const pointcloud::PointMatrix estimate =
-        UnpackCloud(resp.estimates(0).decoded_cloud());
     const pointcloud::PointMatrix truth =
         RecordCloud(e.pcd_full, newest, e.num_points);
     const pointcloud::PointMatrix partial =
         RecordCloud(e.pcd_partial, newest, e.num_points);
-    const double cd_est = ChamferDistance(estimate, truth);
-    const double cd_partial = ChamferDistance(partial, truth);
-    estimate_cd.push_back(cd_est);
-    partial_cd.push_back(cd_partial);
-    per_window.push_back({{"seed", e.seed},
-                          {"frame", newest},
-                          {"estimate_chamfer_m", cd_est},
-                          {"partial_chamfer_m", cd_partial}});
+    std::vector<std::pair<std::string, pointcloud::PointMatrix>> clouds = {
+        {"estimate", UnpackCloud(resp.estimates(0).decoded_cloud())},
+        {"partial", partial}};
+    if (o.autoencode) {
+      MDF_ASSIGN_OR_RETURN(pointcloud::PointMatrix ae,
+                           o.autoencode(truth, o.seed + w));
+      clouds.emplace_back("autoencoder", std::move(ae));
+    }
+    if (o.baselines != nullptr) {
+      clouds.emplace_back("mean_cloud", o.baselines->MeanCloud(partial));
+      clouds.emplace_back("nearest_neighbour",
+                          o.baselines->NearestNeighbour(partial));
+    }
+    nlohmann::json rec = {{"seed", e.seed}, {"frame", newest}};
+    for (const auto& [name, cloud] : clouds) {
+      const double cd = ChamferDistance(cloud, truth);
+      const double f = FScore(cloud, truth, o.fscore_tau);
+      chamfer[name].push_back(cd);
+      fscore[name].push_back(f);
+      rec[name] = {{"chamfer_m", cd}, {"fscore", f}};
+    }
+    // Earlier readers of the report use these two names.
+    rec["estimate_chamfer_m"] = chamfer["estimate"].back();
+    rec["partial_chamfer_m"] = chamfer["partial"].back();
+    per_window.push_back(std::move(rec));
     if (w == 0 && !o.figure_png.empty()) {
       MDF_RETURN_IF_ERROR(
-          WriteCloudPanels(o.figure_png, {partial, estimate, truth}));
+          WriteCloudPanels(o.figure_png, {partial, clouds[0].second, truth}));
+    }
+    if (static_cast<int>(hole_panels.size()) < o.hole_panels) {
+      // The hole is under the peg at the end of a successful demo.
+      const float* last =
+          e.proprio.data() + static_cast<size_t>(e.length - 1) * kProprioDim;
+      hole_panels.push_back(
+          {truth, clouds[0].second, Eigen::Vector2f(last[0], last[1])});
     }
   }
-  int better = 0;
-  for (size_t i = 0; i < estimate_cd.size(); ++i) {
-    better += estimate_cd[i] < partial_cd[i];
+  if (!o.hole_figure_png.empty()) {
+    const WorldConfig world;
+    const double top = world.hole_depth + world.fixture_floor;
+    MDF_RETURN_IF_ERROR(
+        WriteHoleFigure(o.hole_figure_png, hole_panels, 0.03, top, 0.003,
+                        world.peg_diameter + world.hole_clearance));
   }
-  return nlohmann::json{{"options",
-                         {{"windows", o.windows},
-                          {"history", o.history},
-                          {"steps", o.steps},
-                          {"seed", o.seed}}},
-                        {"estimate_chamfer_m", Stats(estimate_cd)},
-                        {"partial_baseline_chamfer_m", Stats(partial_cd)},
-                        {"estimate_better_fraction",
-                         static_cast<double>(better) / estimate_cd.size()},
-                        {"windows", per_window}};
+  nlohmann::json methods = nlohmann::json::object();
+  const std::vector<double>& est = chamfer["estimate"];
+  for (const auto& [name, cd] : chamfer) {
+    int better = 0;
+    for (size_t i = 0; i < cd.size(); ++i) better += est[i] < cd[i];
+    methods[name] = {
+        {"chamfer_m", Stats(cd)},
+        {"fscore", Stats(fscore[name])},
+        {"estimate_better_fraction", static_cast<double>(better) / cd.size()}};
+  }
+  return nlohmann::json{
+      {"options",
+       {{"windows", o.windows},
+        {"history", o.history},
+        {"steps", o.steps},
+        {"fscore_tau_m", o.fscore_tau},
+        {"seed", o.seed}}},
+      {"estimate_chamfer_m", Stats(est)},
+      {"partial_baseline_chamfer_m", Stats(chamfer["partial"])},
+      {"estimate_better_fraction",
+       methods["partial"]["estimate_better_fraction"]},
+      {"methods", methods},
+      {"windows", per_window}};
 }
 
 absl::StatusOr<nlohmann::json> RunPolicyEval(

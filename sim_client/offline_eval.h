@@ -23,6 +23,8 @@
 #define MDF_SIM_CLIENT_OFFLINE_EVAL_H_
 
 #include <cstdint>
+#include <functional>
+#include <map>
 #include <optional>
 #include <random>
 #include <string>
@@ -34,6 +36,7 @@
 #include "mdf/v1/service.pb.h"
 #include "nlohmann/json.hpp"
 #include "sim_client/dataset.h"
+#include "sim_client/state_baselines.h"
 
 namespace mdf::sim {
 
@@ -57,6 +60,35 @@ void InjectCloudOutliers(mdf::v1::Frame& frame, double fraction,
 // Adds N(0, sigma[i]²) to wrench component i (N, N·m).
 void InjectWrenchNoise(mdf::v1::Frame& frame, const std::vector<double>& sigma,
                        std::mt19937_64& rng);
+
+// Per-dimension std of each vector modality over every frame of
+// `episodes` (floored at 1e-6): the reconstruction error's scale.
+using VectorStdMap = std::map<std::string, std::vector<double>>;
+VectorStdMap VectorModalityStd(const std::vector<EpisodeRecord>& episodes);
+
+enum class ScoreMethod { kSweeping, kGlobal, kReconstruction };
+
+struct ScoreMapOptions {
+  int draws = 0;                  // ScoreAnomaly draws (0 = model default)
+  std::vector<int> levels;        // ScoreAnomaly levels (empty = model's)
+  uint64_t seed = 0;              // ScoreAnomaly seed
+  int reconstruction_steps = 10;  // DDIM steps of each inpainting (eta 0)
+  // Cell (t, m) of the reconstruction is sampled with seed
+  // reconstruction_seed + t·M + m.
+  uint64_t reconstruction_seed = 0;
+};
+
+// The raw T×M score map of one window (row-major, model modality order) by
+// one method. Only the modalities the frames carry are scored and used:
+// ScoreAnomaly leaves the others unavailable, the reconstruction baseline
+// discards them; their cells are NaN. Reconstruction: each carried cell in
+// turn inpainted by Sample from all the other carried cells; error =
+// normalized squared error (vectors, scaled by `vector_std`) or Chamfer
+// distance of the decoded cloud (point clouds).
+absl::StatusOr<std::vector<double>> ScoreWindowMap(
+    client::MdfClient& client, const mdf::v1::ModelInfo& info,
+    const std::vector<mdf::v1::Frame>& frames, ScoreMethod method,
+    const VectorStdMap& vector_std, const ScoreMapOptions& options);
 
 struct AnomalyEvalOptions {
   int windows = 200;       // half point cloud, half wrench (alternating)
@@ -84,10 +116,25 @@ struct StateEvalOptions {
   std::optional<float> eta;  // DDIM eta (unset = model default)
   uint64_t seed = 0;
   std::string figure_png;  // if set: partial / estimate / truth of window 0
+  // The upper bound: the autoencoder's own reconstruction of the true
+  // pcd_full (encode, then decode with `seed`); unset = not reported.
+  std::function<absl::StatusOr<pointcloud::PointMatrix>(
+      const pointcloud::PointMatrix& cloud, uint64_t seed)>
+      autoencode;
+  // Mean-cloud and nearest-neighbour baselines; null = not reported.
+  const StateBaselines* baselines = nullptr;
+  double fscore_tau = 0.002;  // metres
+  // If set: truth vs estimate around the hole (WriteHoleFigure) of the
+  // first `hole_panels` windows.
+  std::string hole_figure_png;
+  int hole_panels = 4;
 };
 
-// EstimateState (decoded) vs ground truth pcd_full, Chamfer distance, with
-// the partial-cloud baseline. JSON: mean/std/median of both, per window.
+// EstimateState (decoded) vs ground truth pcd_full, Chamfer distance and
+// F-score at fscore_tau, next to the baselines: the partial cloud itself and
+// those the options provide. JSON: per method mean/std/median of both
+// metrics and the share of windows where the estimate is closer (Chamfer),
+// per window the values.
 absl::StatusOr<nlohmann::json> RunStateEval(
     client::MdfClient& client, const std::vector<EpisodeRecord>& episodes,
     const StateEvalOptions& options);

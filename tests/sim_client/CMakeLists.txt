@@ -28,6 +28,10 @@ if(TARGET mdf_sim_runner AND TARGET mdf_grpc_service)
     DEPS mdf_sim_runner mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_model
          mdf::mdf_common_testing
     LABELS integration TIMEOUT 300)
+  mdf_add_test(sim_state_baselines_test SOURCES state_baselines_test.cc
+    DEPS mdf_sim_runner mdf::mdf_common_testing LABELS unit)
+  mdf_add_test(sim_anomaly_sweep_test SOURCES anomaly_sweep_test.cc
+    DEPS mdf_sim_runner mdf::mdf_common_testing LABELS unit)
   mdf_add_test(sim_offline_eval_test SOURCES offline_eval_test.cc
     DEPS mdf_sim_runner mdf::mdf_grpc_service mdf::mdf_client mdf::mdf_model
          mdf::mdf_common_testing
