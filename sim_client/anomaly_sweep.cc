@@ -224,7 +224,7 @@ std::vector<double> DefaultSweepMagnitudes(AnomalyKind kind) {
     case AnomalyKind::kProprioGlitch:
       return {0.25, 0.5, 1, 2, 4, 8};
     case AnomalyKind::kCloudOutliers:
-      return {1, 2, 3, 5, 10, 20};
+      return {0.2, 0.5, 1, 2, 5, 10, 20};
     case AnomalyKind::kCloudShift:
       return {1, 2, 4, 8, 16, 32};
     case AnomalyKind::kCloudOcclusion:

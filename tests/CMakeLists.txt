@@ -16,4 +16,9 @@ if(Python3_Interpreter_FOUND)
                    ${CMAKE_CURRENT_SOURCE_DIR}/scripts/eval_reports_test.py)
   set_tests_properties(scripts_eval_reports_test PROPERTIES
                        LABELS unit TIMEOUT 120)
+  add_test(NAME scripts_anomaly_sweep_table_test
+           COMMAND ${Python3_EXECUTABLE}
+                   ${CMAKE_CURRENT_SOURCE_DIR}/scripts/anomaly_sweep_table_test.py)
+  set_tests_properties(scripts_anomaly_sweep_table_test PROPERTIES
+                       LABELS unit TIMEOUT 120)
 endif()

@@ -1,17 +1,25 @@
-// Learning checks (ctest label `learning`, ~70 s per case
+// Learning checks (ctest label `learning`, ~1-3 min per case
 // on an idle core): train a small MDF on the synthetic peg-in-hole data
 // inside the test (stage 2 only, vector modalities: clouds and stage 1 are
 // covered by trainer_test and the parity tests), then use the Eigen engine
-// (mdf::Model + jobs) as the robot would and print the numbers:
+// (mdf::Model + jobs) as the robot would and print the numbers. Every check
+// must beat a trivial answer by a stated margin:
 //   (a) forward dynamics: given 4 frames of history and the future actions,
 //       the predicted future proprio/wrench beat holding the last observed
 //       value (constant extrapolation) by a clear factor;
-//   (b) policy: the first predicted action matches the scripted controller
-//       within a stated tolerance (repeating the last action is printed for
-//       scale, not asserted: see the test);
+//   (b) policy: from 4 frames of observations, with the history's actions
+//       discarded as the served policy has them, the next action (the mean
+//       of a few samples, as the robot's consensus takes it) beats repeating
+//       the last executed action and the demos' mean action, overall and
+//       most clearly where the action changes (which copy-last cannot
+//       predict);
 //   (c) anomaly: a force spike injected in one random cell is localized at
 //       the right (t, m) by the sweeping score in >= 80 % of the trials, and
-//       more often than by the global score at the same levels and draws.
+//       more often than by the global score, both at the model's default
+//       levels and draws.
+// The recipe mirrors the served one: policy windows with the past actions
+// discarded and sweep windows (one cell noised, the rest clean) besides the
+// i.i.d. windows.
 // All errors are in normalized units (per-dim z-scores of the train split).
 #include <unistd.h>
 #include <algorithm>
@@ -93,6 +101,14 @@ class LearningTest : public ::testing::Test {
     mo.optim.checkpoint_every = 0;
     mo.optim.eval_every = 1000;
     mo.nominal_windows = 24;
+    // The served recipe's window mix (models/README.md): without policy
+    // windows the policy is never trained on the blocks (b) asks for, and
+    // without sweep windows the sweeping score's one-cell-noised context is
+    // almost never drawn by the i.i.d. sampler.
+    mo.policy_window_fraction = 0.3;
+    mo.policy_max_history = kHistory;
+    mo.discard_past_actions = true;
+    mo.sweep_window_fraction = 0.3;
     auto report = TrainMdf(mo);
     ASSERT_THAT(report, IsOk());
     std::printf(
@@ -222,8 +238,14 @@ TEST_F(LearningTest, DynamicsBeatsConstantExtrapolation) {
   }
 }
 
-// (b) Policy: past obs + past actions → next action.
-TEST_F(LearningTest, PolicyRecoversScriptedActions) {
+// (b) Policy: past observations (past actions discarded) → next action.
+// Margins: the model's MAE below kPolicyFactor × each baseline's, overall
+// and on the windows where the action changes most (the top half of
+// |a_h - a_{h-1}|), where repeating the last action is wrong by design.
+constexpr double kPolicyFactor = 0.8;
+constexpr int kPolicySamples = 8;  // consensus: mean of this many samples
+
+TEST_F(LearningTest, PolicyBeatsCopyLastAndMeanAction) {
   const ModelConfig& c = config();
   const int T = c.transformer.t_max, M = c.num_modalities(),
             D = c.feature_dim();
@@ -234,73 +256,102 @@ TEST_F(LearningTest, PolicyRecoversScriptedActions) {
     for (int m = 0; m < M; ++m) {
       if (t >= kHistory) {
         roles[t * M + m] = m == action ? CellRole::kTarget : CellRole::kDiscard;
+      } else if (m == action) {
+        roles[t * M + m] = CellRole::kDiscard;
       }
     }
   }
+  // The demos' mean action (normalized) over the train windows' history.
+  std::vector<double> mean(dim, 0.0);
+  for (const Window& w : windows_) {
+    for (int j = 0; j < dim; ++j) mean[j] += w.x[kHistory * D + off + j];
+  }
+  for (double& v : mean) v /= windows_.size();
   const int n = std::min<int>(80, windows_.size());
-  double ae_model = 0, ae_repeat = 0;
+  struct Errors {
+    double model = 0, repeat = 0, mean = 0, change = 0;
+  };
+  std::vector<Errors> per_window;
   for (int i = 0; i < n; ++i) {
     const Window& w = windows_[i * windows_.size() / n];
-    const std::vector<float> pred = Sample(w, roles, 500 + i);
+    std::vector<double> pred(dim, 0.0);
+    for (int k = 0; k < kPolicySamples; ++k) {
+      const std::vector<float> s = Sample(w, roles, 500 + 16 * i + k);
+      for (int j = 0; j < dim; ++j) {
+        pred[j] += s[kHistory * D + off + j] / kPolicySamples;
+      }
+    }
     // Token h holds actions[h-1]: the controller's response to obs h-1.
+    Errors e;
     for (int j = 0; j < dim; ++j) {
       const float truth = w.x[kHistory * D + off + j];
-      ae_model += std::abs(pred[kHistory * D + off + j] - truth);
-      ae_repeat += std::abs(w.x[(kHistory - 1) * D + off + j] - truth);
+      const float last = w.x[(kHistory - 1) * D + off + j];
+      e.model += std::abs(pred[j] - truth) / dim;
+      e.repeat += std::abs(last - truth) / dim;
+      e.mean += std::abs(mean[j] - truth) / dim;
     }
+    e.change = e.repeat;
+    per_window.push_back(e);
   }
-  const double mae_model = ae_model / (n * dim);
-  const double mae_repeat = ae_repeat / (n * dim);
-  std::printf(
-      "(b) next action MAE (normalized): model %.4f, repeat-last "
-      "%.4f\n",
-      mae_model, mae_repeat);
-  constexpr double kTolerance = 0.25;  // Quarter of an action std.
-  EXPECT_LT(mae_model, kTolerance);
-  // Repeating the last action is printed for scale only: the scripted
-  // actions are smooth, so it is a strong (non-causal-model) baseline.
+  auto mae = [](const std::vector<Errors>& v, double Errors::* f) {
+    double sum = 0;
+    for (const Errors& e : v) sum += e.*f;
+    return sum / v.size();
+  };
+  std::vector<Errors> changing = per_window;
+  std::sort(changing.begin(), changing.end(),
+            [](const Errors& a, const Errors& b) { return a.change > b.change; });
+  changing.resize(changing.size() / 2);
+  for (const auto& [label, set] :
+       {std::pair<const char*, const std::vector<Errors>*>{"all", &per_window},
+        {"changing half", &changing}}) {
+    const double model = mae(*set, &Errors::model);
+    const double repeat = mae(*set, &Errors::repeat);
+    const double mean_mae = mae(*set, &Errors::mean);
+    std::printf(
+        "(b) next action MAE (normalized), %s windows (%zu): model %.4f, "
+        "repeat-last %.4f, mean action %.4f\n",
+        label, set->size(), model, repeat, mean_mae);
+    EXPECT_LT(model, kPolicyFactor * repeat) << label;
+    EXPECT_LT(model, kPolicyFactor * mean_mae) << label;
+  }
 }
 
-// (c) Anomaly localization: +8 N Fz spike (4.3 train-split std) at a random
-// t, scored over all T×M cells. The two modes differ only in what the
-// model sees around a noised cell: sweeping keeps every other cell clean,
-// global noises them all to the same level. At low levels the noised
-// context is almost clean, so the modes coincide there by construction
-// (measured on this model, default levels {50, 100, 200, 400}: 293 vs 293
-// of 300);
-// the comparison therefore uses levels where global loses its context.
-// Scores are raw (z_score off): the model file's nominal stats are for the
-// default levels, and z-scoring with them at other levels is meaningless.
-// 300 trials instead of the 100 the check names: the margin is a few
-// trials per hundred (at these levels, 100-trial blocks with trial seeds
-// 11/12/13 gave sweeping 100/98/100, global 96/97/95; 300 trials from seed
-// 11: 298 vs 286; at +4 N, 86 vs 80 of 100), so 300 make "beats" less a
-// matter of chance. Training is deterministic on one machine.
+// (c) Anomaly localization: a Fz spike at a random t, scored over all T×M
+// cells at the model's default levels and draws. The two modes differ only
+// in what the model sees around a noised cell: sweeping keeps every other
+// cell clean, global noises them all to the same level. Two sizes: +8 N
+// (4.3 train-split std), where sweeping must localize >= 80 %, and +3 N,
+// small enough that neither mode is at its ceiling, so "sweeping beats
+// global" is not decided by both scoring 100 %. 300 trials each; the margin
+// is stated by the test (sweeping ahead by more than kSweepMargin trials).
+// Scores are raw (z_score off), the same for both modes. Training is
+// deterministic on one machine.
+constexpr int kSweepMargin = 5;
+
 struct LocalizationCount {
   int sweeping = 0, global = 0;
 };
 
 LocalizationCount LocalizeSpikes(const Model& model,
                                  const std::vector<Window>& windows, int wrench,
-                                 const std::vector<int>& levels, int trials) {
+                                 float spike_newtons, int trials) {
   const ModelConfig& c = model.config();
   const int T = c.transformer.t_max, D = c.feature_dim();
   const int fz = c.feature_offset(wrench) + 2;
-  constexpr float kSpikeNewtons = 8.0f;
   std::mt19937_64 rng(11);
   LocalizationCount hits;
   for (int trial = 0; trial < trials; ++trial) {
     Window w = windows[rng() % windows.size()];
     const int t_spike = static_cast<int>(rng() % T);
-    w.x[t_spike * D + fz] += kSpikeNewtons / c.modalities[wrench].std[2];
+    w.x[t_spike * D + fz] += spike_newtons / c.modalities[wrench].std[2];
     for (const AnomalyMode mode :
          {AnomalyMode::kSweeping, AnomalyMode::kGlobal}) {
       AnomalySpec spec;
       spec.num_timesteps = T;
       spec.values = w.x;
       spec.mode = mode;
-      spec.levels = levels;
-      spec.draws = 4;
+      // Empty levels, 0 draws: the model's defaults (config().anomaly).
       spec.seed = trial;
       auto job = AnomalyJob::Create(model, spec);
       EXPECT_THAT(job, IsOk());
@@ -315,27 +366,22 @@ LocalizationCount LocalizeSpikes(const Model& model,
   return hits;
 }
 
-TEST_F(LearningTest, SweepingLocalizesInjectedForceSpike) {
+TEST_F(LearningTest, SweepingLocalizesInjectedForceSpikeBetterThanGlobal) {
   constexpr int kTrials = 300;
   const int wrench = Index("wrench");
-  const std::vector<int> default_levels = config().anomaly.levels;
-  const LocalizationCount low =
-      LocalizeSpikes(*model_, windows_, wrench, default_levels, kTrials);
+  const std::vector<int>& levels = config().anomaly.levels;
+  const LocalizationCount big =
+      LocalizeSpikes(*model_, windows_, wrench, 8.0f, kTrials);
+  const LocalizationCount small =
+      LocalizeSpikes(*model_, windows_, wrench, 3.0f, kTrials);
   std::printf(
-      "(c) +8 N Fz spike at (t, wrench), default levels %d..%d: sweeping "
-      "%d/%d, global %d/%d (printed only: the modes coincide at low "
-      "levels)\n",
-      default_levels.front(), default_levels.back(), low.sweeping, kTrials,
-      low.global, kTrials);
-  const std::vector<int> levels = {300, 500, 700};
-  const LocalizationCount high =
-      LocalizeSpikes(*model_, windows_, wrench, levels, kTrials);
-  std::printf(
-      "(c) +8 N Fz spike at (t, wrench), levels 300, 500, 700: sweeping "
-      "%d/%d, global %d/%d\n",
-      high.sweeping, kTrials, high.global, kTrials);
-  EXPECT_GE(high.sweeping, kTrials * 8 / 10);
-  EXPECT_GT(high.sweeping, high.global);
+      "(c) Fz spike at (t, wrench), default levels %d..%d, draws %d: +8 N "
+      "sweeping %d/%d, global %d/%d; +3 N sweeping %d/%d, global %d/%d\n",
+      levels.front(), levels.back(), config().anomaly.draws, big.sweeping,
+      kTrials, big.global, kTrials, small.sweeping, kTrials, small.global,
+      kTrials);
+  EXPECT_GE(big.sweeping, kTrials * 8 / 10);
+  EXPECT_GT(small.sweeping, small.global + kSweepMargin);
 }
 
 }  // namespace
