@@ -70,6 +70,8 @@ ABSL_FLAG(std::string, train_data, "",
           "state: training demonstrations for the mean-cloud and "
           "nearest-neighbour baselines");
 ABSL_FLAG(int, train_stride, 4, "state: every N-th training frame");
+ABSL_FLAG(int, hole_panels, 3,
+          "state: single windows in the hole figure (after the pooled one)");
 ABSL_FLAG(std::string, hole_figure, "",
           "state: PNG of truth vs estimate around the hole (top view)");
 ABSL_FLAG(int, windows_per_point, 24,
@@ -284,6 +286,7 @@ int main(int argc, char** argv) {
     if (const auto eta = absl::GetFlag(FLAGS_eta)) o.eta = float(*eta);
     o.figure_png = absl::GetFlag(FLAGS_figure);
     o.hole_figure_png = absl::GetFlag(FLAGS_hole_figure);
+    o.hole_panels = absl::GetFlag(FLAGS_hole_panels);
     std::shared_ptr<const mdf::Model> model;
     if (!absl::GetFlag(FLAGS_model_file).empty()) {
       auto loaded = LoadServedModel(**client);

@@ -136,6 +136,53 @@ nlohmann::json Stats(const std::vector<double>& v) {
           {"n", v.size()}};
 }
 
+// The fixture's top surface around the hole (sim_client/world.h).
+struct HoleGeometry {
+  double radius = 0.0;     // m
+  double surface_z = 0.0;  // fixture top (m)
+  double z_band = 0.003;   // surface points: |z - surface_z| <= this
+};
+
+HoleGeometry DefaultHoleGeometry() {
+  const WorldConfig world;
+  return {0.5 * (world.peg_diameter + world.hole_clearance),
+          world.hole_depth + world.fixture_floor, 0.003};
+}
+
+struct HoleCount {
+  double surface = 0, inside = 0;
+};
+
+// Points of `cloud` on the fixture's top surface within 3 cm of `centre`,
+// and how many of them lie over the hole.
+HoleCount CountAroundHole(const pointcloud::PointMatrix& cloud,
+                          const Eigen::Vector2f& centre,
+                          const HoleGeometry& hole) {
+  HoleCount n;
+  for (Eigen::Index i = 0; i < cloud.rows(); ++i) {
+    const double dx = cloud(i, 0) - centre.x(), dy = cloud(i, 1) - centre.y();
+    if (std::abs(cloud(i, 2) - hole.surface_z) > hole.z_band ||
+        std::abs(dx) > 0.03 || std::abs(dy) > 0.03) {
+      continue;
+    }
+    n.surface += 1;
+    n.inside += std::hypot(dx, dy) < hole.radius;
+  }
+  return n;
+}
+
+pointcloud::PointMatrix Concat(const std::vector<pointcloud::PointMatrix>& v) {
+  Eigen::Index rows = 0;
+  for (const auto& m : v) rows += m.rows();
+  pointcloud::PointMatrix out(rows, 3);
+  Eigen::Index r = 0;
+  for (const auto& m : v) {
+    out.middleRows(r, m.rows()) = m;
+    r += m.rows();
+  }
+  return out;
+}
+
 }  // namespace
 
 absl::StatusOr<std::vector<mdf::v1::Frame>> DemoWindow(const EpisodeRecord& e,
@@ -505,6 +552,10 @@ absl::StatusOr<nlohmann::json> RunStateEval(
   std::map<std::string, std::vector<double>> chamfer, fscore;
   nlohmann::json per_window = nlohmann::json::array();
   std::vector<HolePanel> hole_panels;
+  const HoleGeometry hole = DefaultHoleGeometry();
+  // [truth, estimate] x [surface points, of which over the hole].
+  double hole_counts[2][2] = {};
+  std::vector<pointcloud::PointMatrix> pooled[2];
   for (int w = 0; w < o.windows; ++w) {
     const EpisodeRecord& e = *usable[w % usable.size()];
     std::uniform_int_distribution<int> start_d(1, e.length - o.history);
@@ -557,20 +608,30 @@ absl::StatusOr<nlohmann::json> RunStateEval(
       MDF_RETURN_IF_ERROR(
           WriteCloudPanels(o.figure_png, {partial, clouds[0].second, truth}));
     }
+    // The hole is under the peg at the end of a successful demo.
+    const float* last =
+        e.proprio.data() + static_cast<size_t>(e.length - 1) * kProprioDim;
+    const Eigen::Vector2f centre(last[0], last[1]);
+    for (int k = 0; k < 2; ++k) {
+      const pointcloud::PointMatrix& c = k == 0 ? truth : clouds[0].second;
+      const HoleCount n = CountAroundHole(c, centre, hole);
+      hole_counts[k][0] += n.surface;
+      hole_counts[k][1] += n.inside;
+      pooled[k].push_back(c);
+      pooled[k].back().rowwise() -=
+          Eigen::RowVector3f(centre.x(), centre.y(), 0.0f);
+    }
     if (static_cast<int>(hole_panels.size()) < o.hole_panels) {
-      // The hole is under the peg at the end of a successful demo.
-      const float* last =
-          e.proprio.data() + static_cast<size_t>(e.length - 1) * kProprioDim;
-      hole_panels.push_back(
-          {truth, clouds[0].second, Eigen::Vector2f(last[0], last[1])});
+      hole_panels.push_back({truth, clouds[0].second, centre});
     }
   }
   if (!o.hole_figure_png.empty()) {
-    const WorldConfig world;
-    const double top = world.hole_depth + world.fixture_floor;
-    MDF_RETURN_IF_ERROR(
-        WriteHoleFigure(o.hole_figure_png, hole_panels, 0.03, top, 0.003,
-                        world.peg_diameter + world.hole_clearance));
+    // First column: every window pooled about its hole centre.
+    HolePanel all{Concat(pooled[0]), Concat(pooled[1]), {0.0f, 0.0f}};
+    hole_panels.insert(hole_panels.begin(), std::move(all));
+    MDF_RETURN_IF_ERROR(WriteHoleFigure(o.hole_figure_png, hole_panels, 0.03,
+                                        hole.surface_z, hole.z_band,
+                                        2 * hole.radius));
   }
   nlohmann::json methods = nlohmann::json::object();
   const std::vector<double>& est = chamfer["estimate"];
@@ -594,6 +655,14 @@ absl::StatusOr<nlohmann::json> RunStateEval(
       {"estimate_better_fraction",
        methods["partial"]["estimate_better_fraction"]},
       {"methods", methods},
+      {"hole",
+       {{"radius_m", hole.radius},
+        {"surface_z_m", hole.surface_z},
+        {"z_band_m", hole.z_band},
+        {"truth_surface_points", hole_counts[0][0] / o.windows},
+        {"truth_points_in_hole", hole_counts[0][1] / o.windows},
+        {"estimate_surface_points", hole_counts[1][0] / o.windows},
+        {"estimate_points_in_hole", hole_counts[1][1] / o.windows}}},
       {"windows", per_window}};
 }
 

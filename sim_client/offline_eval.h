@@ -124,8 +124,10 @@ struct StateEvalOptions {
   // Mean-cloud and nearest-neighbour baselines; null = not reported.
   const StateBaselines* baselines = nullptr;
   double fscore_tau = 0.002;  // metres
-  // If set: truth vs estimate around the hole (WriteHoleFigure) of the
-  // first `hole_panels` windows.
+  // If set: truth vs estimate around the hole (WriteHoleFigure): every
+  // window pooled about its hole centre, then the first `hole_panels`
+  // windows. The report's "hole" counts, per window, the points on the
+  // fixture's top surface near the hole and those over the hole itself.
   std::string hole_figure_png;
   int hole_panels = 4;
 };
