@@ -68,8 +68,18 @@ std::vector<int> Nearest(const pointcloud::PointMatrix& cloud, int centre,
 
 double Signed(std::mt19937_64& rng) { return rng() % 2 == 0 ? 1.0 : -1.0; }
 
+// Contact as the closed loop senses it (ClosedLoopOptions::contact_force_n):
+// the force moved more than `threshold` from its reading at the episode's
+// first frame (the tare: the tool's weight).
+bool InContact(const float* force, const float* tare, double threshold) {
+  const double dx = force[0] - tare[0], dy = force[1] - tare[1],
+               dz = force[2] - tare[2];
+  return std::sqrt(dx * dx + dy * dy + dz * dz) > threshold;
+}
+
 // Step or drift on one force axis; returns the injection record.
 Injection InjectWrench(AnomalyKind kind, double magnitude, int onset,
+                       const EpisodeRecord& episode,
                        const NominalScales& scales,
                        std::vector<mdf::v1::Frame>& frames,
                        std::mt19937_64& rng) {
@@ -78,8 +88,8 @@ Injection InjectWrench(AnomalyKind kind, double magnitude, int onset,
   inj.magnitude = magnitude;
   inj.axis = static_cast<int>(rng() % 3);
   const mdf::v1::Wrench& w0 = frames[onset].wrench();
-  inj.contact = std::sqrt(w0.fx() * w0.fx() + w0.fy() * w0.fy() +
-                          w0.fz() * w0.fz()) > scales.contact_force_n;
+  const float f[3] = {w0.fx(), w0.fy(), w0.fz()};
+  inj.contact = InContact(f, episode.wrench.data(), scales.contact_force_n);
   const double sigma = inj.contact ? scales.wrench_contact_std[inj.axis]
                                    : scales.wrench_free_std[inj.axis];
   inj.amount = Signed(rng) * magnitude * sigma;
@@ -131,8 +141,7 @@ NominalScales ComputeNominalScales(const std::vector<EpisodeRecord>& episodes,
   for (const EpisodeRecord& e : episodes) {
     for (int i = 0; i < e.length; ++i) {
       const float* w = e.wrench.data() + static_cast<size_t>(i) * 6;
-      const bool contact =
-          std::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) > contact_force_n;
+      const bool contact = InContact(w, e.wrench.data(), contact_force_n);
       auto& sum = contact ? con_sum : free_sum;
       auto& sq = contact ? con_sq : free_sq;
       for (int k = 0; k < 6; ++k) {
@@ -222,7 +231,7 @@ absl::StatusOr<Injection> InjectAnomaly(AnomalyKind kind, double magnitude,
         absl::StrCat("frame ", onset, " carries no ", modality));
   }
   if (kind == AnomalyKind::kWrenchStep || kind == AnomalyKind::kWrenchDrift) {
-    return InjectWrench(kind, magnitude, onset, scales, frames, rng);
+    return InjectWrench(kind, magnitude, onset, episode, scales, frames, rng);
   }
   Injection inj;
   inj.kind = kind;

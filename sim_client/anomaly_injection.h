@@ -14,7 +14,9 @@
 //   proprio_glitch proprio      k · σ (one dimension)  1
 //
 // σ_phase is the nominal per-axis std of the wrench in free motion or in
-// contact (|F| > contact_force_n), whichever phase the onset frame is in, so
+// contact (the force more than contact_force_n from its reading at the
+// episode's first frame, as the closed loop senses contact), whichever
+// phase the onset frame is in, so
 // a "2σ push" is as hard to see in contact as in free flight. The axis is a
 // force axis (Fx, Fy, Fz) drawn per window, the sign too.
 //
@@ -66,12 +68,12 @@ struct NominalScales {
   std::array<double, 6> wrench_free_std{};     // per axis, free motion
   std::array<double, 6> wrench_contact_std{};  // per axis, in contact
   std::array<double, kProprioDim> proprio_std{};
-  double contact_force_n = 3.0;  // |F| above this = contact
+  double contact_force_n = 3.0;  // |F - F(frame 0)| above this = contact
   int free_frames = 0, contact_frames = 0;
 };
 
 // Per-axis stds over every frame of `episodes` (floored at 1e-6), split by
-// the recorded force magnitude.
+// the recorded force's distance from the episode's first reading.
 NominalScales ComputeNominalScales(const std::vector<EpisodeRecord>& episodes,
                                    double contact_force_n = 3.0);
 

@@ -66,7 +66,7 @@ struct AnomalySweepOptions {
   std::vector<int> levels;  // ScoreAnomaly levels (empty = model default)
   bool reconstruction = true;
   int reconstruction_steps = 10;
-  // Wrench kinds: |F| above this = contact (the phase whose std scales).
+  // Wrench kinds: contact = the force this far (N) from its first reading.
   double contact_force_n = 3.0;
 };
 
