@@ -215,6 +215,94 @@ nlohmann::json SummarizeKind(
           {"time_mod_50", crossing}};
 }
 
+// Every reported method's reduction of one window's raw maps.
+std::map<std::string, Reduced> ReduceAll(
+    const RawMaps& maps, const std::vector<Method>& methods,
+    const std::map<std::string, std::vector<NominalStat>>& stats, int M) {
+  std::map<std::string, Reduced> r;
+  for (const Method& method : methods) {
+    r[method.name] =
+        Reduce(maps.at(RawName(method.raw)), M, stats.at(method.name));
+  }
+  return r;
+}
+
+// One kind's windows at every magnitude, and their summary.
+struct KindSweep {
+  const AnomalySweepOptions& o;
+  const std::vector<const EpisodeRecord*>& eval;
+  int T;
+  const std::vector<std::string>& names;
+  const NominalScales& scales;
+  const Scorer& scorer;
+  const std::map<std::string, std::vector<NominalStat>>& stats;
+  const std::map<std::string, std::vector<double>>& nominal_scores;
+  const std::vector<Method>& methods;
+
+  // `ki`: the kind's index in the requested list (seeds its windows).
+  // Appends a record per window to `records`.
+  absl::StatusOr<nlohmann::json> Run(AnomalyKind kind, size_t ki,
+                                     nlohmann::json& records) const {
+    const int M = static_cast<int>(names.size());
+    const auto mag_it = o.magnitudes.find(kind);
+    const std::vector<double> magnitudes = mag_it != o.magnitudes.end()
+                                               ? mag_it->second
+                                               : DefaultSweepMagnitudes(kind);
+    const auto op_it = o.operating_point.find(kind);
+    const double op = op_it != o.operating_point.end()
+                          ? op_it->second
+                          : DefaultOperatingPoint(kind);
+    if (std::find(magnitudes.begin(), magnitudes.end(), op) ==
+        magnitudes.end()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(AnomalyKindName(kind), ": operating point ", op,
+                       " is not one of the swept magnitudes"));
+    }
+    const int m_target = static_cast<int>(
+        std::find(names.begin(), names.end(), AnomalyModality(kind)) -
+        names.begin());
+    if (m_target == M) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "the model has no modality '", AnomalyModality(kind), "'"));
+    }
+    std::vector<std::vector<Outcome>> outcomes(magnitudes.size());
+    for (int w = 0; w < o.windows_per_point; ++w) {
+      const uint64_t base = o.seed + 1000003ULL * (ki + 1) + 7919ULL * w;
+      std::mt19937_64 pos_rng(base);
+      const Position p = DrawPosition(eval, T, AnomalyDuration(kind), pos_rng);
+      const EpisodeRecord& e = *eval[p.episode];
+      for (size_t k = 0; k < magnitudes.size(); ++k) {
+        MDF_ASSIGN_OR_RETURN(auto frames, DeployedWindow(e, p.start, T));
+        std::mt19937_64 inj_rng(base ^ 0x5eed);  // same draws at every size
+        MDF_ASSIGN_OR_RETURN(const Injection inj,
+                             InjectAnomaly(kind, magnitudes[k], p.onset, e,
+                                           p.start, scales, frames, inj_rng));
+        MDF_ASSIGN_OR_RETURN(RawMaps maps, scorer.Score(frames, base));
+        Outcome out{ReduceAll(maps, methods, stats, M), inj.frames};
+        nlohmann::json rec = {{"kind", AnomalyKindName(kind)},
+                              {"magnitude", magnitudes[k]},
+                              {"seed", e.seed},
+                              {"start", p.start},
+                              {"frames", inj.frames},
+                              {"axis", inj.axis},
+                              {"contact", inj.contact},
+                              {"amount", inj.amount}};
+        for (const auto& [name, r] : out.by_method) {
+          rec[name] = {{"score", r.score},
+                       {"t", r.t},
+                       {"modality", r.m >= 0 ? names[r.m] : ""}};
+        }
+        records.push_back(std::move(rec));
+        outcomes[k].push_back(std::move(out));
+      }
+    }
+    nlohmann::json summary = SummarizeKind(kind, magnitudes, m_target, outcomes,
+                                           nominal_scores, methods);
+    summary["operating_point"] = op;
+    return summary;
+  }
+};
+
 }  // namespace
 
 std::vector<double> DefaultSweepMagnitudes(AnomalyKind kind) {
@@ -314,14 +402,6 @@ absl::StatusOr<nlohmann::json> RunAnomalySweep(
         {"modalities", j}};
     stats[method.name] = std::move(s);
   }
-  auto reduce_all = [&](const RawMaps& maps) {
-    std::map<std::string, Reduced> r;
-    for (const Method& method : methods) {
-      r[method.name] =
-          Reduce(maps.at(RawName(method.raw)), M, stats.at(method.name));
-    }
-    return r;
-  };
 
   // Nominal evaluation windows: the detection negatives.
   std::map<std::string, std::vector<double>> nominal_scores;
@@ -331,7 +411,7 @@ absl::StatusOr<nlohmann::json> RunAnomalySweep(
     MDF_ASSIGN_OR_RETURN(auto frames,
                          DeployedWindow(*eval[p.episode], p.start, T));
     MDF_ASSIGN_OR_RETURN(RawMaps maps, scorer.Score(frames, 800000 + w));
-    for (const auto& [name, r] : reduce_all(maps)) {
+    for (const auto& [name, r] : ReduceAll(maps, methods, stats, M)) {
       nominal_scores[name].push_back(r.score);
     }
   }
@@ -339,70 +419,22 @@ absl::StatusOr<nlohmann::json> RunAnomalySweep(
   nlohmann::json kinds_json = nlohmann::json::object();
   nlohmann::json table2 = nlohmann::json::object();
   nlohmann::json records = nlohmann::json::array();
+  const KindSweep sweep{o,     eval,           T,      names, scales, scorer,
+                        stats, nominal_scores, methods};
   const std::vector<AnomalyKind> kinds =
       o.kinds.empty() ? AllAnomalyKinds() : o.kinds;
   for (size_t ki = 0; ki < kinds.size(); ++ki) {
-    const AnomalyKind kind = kinds[ki];
-    const auto mag_it = o.magnitudes.find(kind);
-    const std::vector<double> magnitudes = mag_it != o.magnitudes.end()
-                                               ? mag_it->second
-                                               : DefaultSweepMagnitudes(kind);
-    const auto op_it = o.operating_point.find(kind);
-    const double op = op_it != o.operating_point.end()
-                          ? op_it->second
-                          : DefaultOperatingPoint(kind);
-    const int m_target = static_cast<int>(
-        std::find(names.begin(), names.end(), AnomalyModality(kind)) -
-        names.begin());
-    if (m_target == M) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          "the model has no modality '", AnomalyModality(kind), "'"));
+    const std::string name = AnomalyKindName(kinds[ki]);
+    MDF_ASSIGN_OR_RETURN(nlohmann::json summary,
+                         sweep.Run(kinds[ki], ki, records));
+    const double op = summary["operating_point"];
+    for (const nlohmann::json& p : summary["points"]) {
+      if (p["magnitude"].get<double>() != op) continue;
+      table2[name] = {{"magnitude", op},
+                      {"unit", AnomalyUnit(kinds[ki])},
+                      {"methods", p["methods"]}};
     }
-    std::vector<std::vector<Outcome>> outcomes(magnitudes.size());
-    for (int w = 0; w < o.windows_per_point; ++w) {
-      const uint64_t base = o.seed + 1000003ULL * (ki + 1) + 7919ULL * w;
-      std::mt19937_64 pos_rng(base);
-      const Position p = DrawPosition(eval, T, AnomalyDuration(kind), pos_rng);
-      const EpisodeRecord& e = *eval[p.episode];
-      for (size_t k = 0; k < magnitudes.size(); ++k) {
-        MDF_ASSIGN_OR_RETURN(auto frames, DeployedWindow(e, p.start, T));
-        std::mt19937_64 inj_rng(base ^ 0x5eed);  // same draws at every size
-        MDF_ASSIGN_OR_RETURN(const Injection inj,
-                             InjectAnomaly(kind, magnitudes[k], p.onset, e,
-                                           p.start, scales, frames, inj_rng));
-        MDF_ASSIGN_OR_RETURN(RawMaps maps, scorer.Score(frames, base));
-        Outcome out{reduce_all(maps), inj.frames};
-        nlohmann::json rec = {{"kind", AnomalyKindName(kind)},
-                              {"magnitude", magnitudes[k]},
-                              {"seed", e.seed},
-                              {"start", p.start},
-                              {"frames", inj.frames},
-                              {"axis", inj.axis},
-                              {"contact", inj.contact},
-                              {"amount", inj.amount}};
-        for (const auto& [name, r] : out.by_method) {
-          rec[name] = {{"score", r.score},
-                       {"t", r.t},
-                       {"modality", r.m >= 0 ? names[r.m] : ""}};
-        }
-        records.push_back(std::move(rec));
-        outcomes[k].push_back(std::move(out));
-      }
-    }
-    nlohmann::json summary = SummarizeKind(kind, magnitudes, m_target, outcomes,
-                                           nominal_scores, methods);
-    const auto op_k = std::find(magnitudes.begin(), magnitudes.end(), op);
-    if (op_k == magnitudes.end()) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(AnomalyKindName(kind), ": operating point ", op,
-                       " is not one of the swept magnitudes"));
-    }
-    summary["operating_point"] = op;
-    table2[std::string(AnomalyKindName(kind))] = {
-        {"magnitude", op},
-        {"unit", AnomalyUnit(kind)},
-        {"methods", summary["points"][op_k - magnitudes.begin()]["methods"]}};
-    kinds_json[std::string(AnomalyKindName(kind))] = std::move(summary);
+    kinds_json[name] = std::move(summary);
   }
 
   nlohmann::json nominal_json = nlohmann::json::object();

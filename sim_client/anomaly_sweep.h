@@ -54,7 +54,9 @@ struct NominalStat {
 };
 
 struct AnomalySweepOptions {
-  std::vector<AnomalyKind> kinds;                         // empty = all
+  // Empty = all. A kind's windows are seeded by its index in this list,
+  // so a run reproduces with the same list.
+  std::vector<AnomalyKind> kinds;
   std::map<AnomalyKind, std::vector<double>> magnitudes;  // missing = default
   std::map<AnomalyKind, double> operating_point;          // missing = default
   int windows_per_point = 24;    // injected windows per (kind, magnitude)

@@ -194,6 +194,82 @@ absl::StatusOr<nlohmann::json> RunSweep(
   return report;
 }
 
+// The state subcommand: EstimateState against its baselines.
+absl::StatusOr<nlohmann::json> RunState(
+    mdf::client::MdfClient& client,
+    const std::vector<mdf::sim::EpisodeRecord>& episodes) {
+  mdf::sim::StateEvalOptions o;
+  o.windows = absl::GetFlag(FLAGS_windows);
+  o.seed = absl::GetFlag(FLAGS_seed);
+  o.history = absl::GetFlag(FLAGS_history);
+  o.steps = absl::GetFlag(FLAGS_steps);
+  if (const auto eta = absl::GetFlag(FLAGS_eta)) o.eta = float(*eta);
+  o.figure_png = absl::GetFlag(FLAGS_figure);
+  o.hole_figure_png = absl::GetFlag(FLAGS_hole_figure);
+  o.hole_panels = absl::GetFlag(FLAGS_hole_panels);
+  std::shared_ptr<const mdf::Model> model;
+  if (!absl::GetFlag(FLAGS_model_file).empty()) {
+    auto loaded = LoadServedModel(client);
+    if (!loaded.ok()) return loaded.status();
+    model = *std::move(loaded);
+    const auto full = model->config().ModalityIndex("pcd_full");
+    if (!full.ok()) return full.status();
+    o.autoencode =
+        [model, m = *full, steps = o.steps](
+            const mdf::pointcloud::PointMatrix& cloud,
+            uint64_t seed) -> absl::StatusOr<mdf::pointcloud::PointMatrix> {
+      const int n = static_cast<int>(cloud.rows());
+      // PointMatrix is row-major [n, 3]: the encoder's xyz layout.
+      absl::StatusOr<std::vector<float>> latent = model->EncodeCloud(
+          m, std::span<const float>(cloud.data(), size_t(n) * 3), n);
+      if (!latent.ok()) return latent.status();
+      absl::StatusOr<std::vector<float>> xyz =
+          model->DecodeCloud(m, *latent, n, steps > 0 ? steps : 10, 0.0f, seed);
+      if (!xyz.ok()) return xyz.status();
+      mdf::pointcloud::PointMatrix out(n, 3);
+      std::copy(xyz->begin(), xyz->end(), out.data());
+      return out;
+    };
+  }
+  std::optional<mdf::sim::StateBaselines> baselines;
+  if (const std::string train = absl::GetFlag(FLAGS_train_data);
+      !train.empty()) {
+    auto demos = ReadAll(train);
+    if (!demos.ok()) return demos.status();
+    auto built = mdf::sim::StateBaselines::Build(
+        *demos, absl::GetFlag(FLAGS_train_stride), o.seed);
+    if (!built.ok()) return built.status();
+    baselines = *std::move(built);
+    o.baselines = &*baselines;
+    spdlog::info("state baselines: {} training frames",
+                 baselines->num_frames());
+  }
+  absl::StatusOr<nlohmann::json> report =
+      mdf::sim::RunStateEval(client, episodes, o);
+  if (report.ok()) {
+    const auto& r = *report;
+    std::printf(
+        "Chamfer to ground truth over %d windows: estimate %.2f mm "
+        "(median %.2f), partial-cloud baseline %.2f mm (median %.2f); "
+        "estimate better in %.0f %%\n",
+        o.windows, 1e3 * r["estimate_chamfer_m"]["mean"].get<double>(),
+        1e3 * r["estimate_chamfer_m"]["median"].get<double>(),
+        1e3 * r["partial_baseline_chamfer_m"]["mean"].get<double>(),
+        1e3 * r["partial_baseline_chamfer_m"]["median"].get<double>(),
+        100 * r["estimate_better_fraction"].get<double>());
+    for (const auto& [name, m] : r["methods"].items()) {
+      std::printf(
+          "  %-18s Chamfer %6.2f mm (median %6.2f)  F@%.0fmm %.3f  "
+          "estimate closer in %3.0f %%\n",
+          name.c_str(), 1e3 * m["chamfer_m"]["mean"].get<double>(),
+          1e3 * m["chamfer_m"]["median"].get<double>(), 1e3 * o.fscore_tau,
+          m["fscore"]["mean"].get<double>(),
+          100 * m["estimate_better_fraction"].get<double>());
+    }
+  }
+  return report;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -278,86 +354,7 @@ int main(int argc, char** argv) {
     report = mdf::sim::RunPolicyEval(**client, episodes, o);
     if (report.ok()) std::printf("%s\n", report->dump(2).c_str());
   } else {
-    mdf::sim::StateEvalOptions o;
-    o.windows = absl::GetFlag(FLAGS_windows);
-    o.seed = absl::GetFlag(FLAGS_seed);
-    o.history = absl::GetFlag(FLAGS_history);
-    o.steps = absl::GetFlag(FLAGS_steps);
-    if (const auto eta = absl::GetFlag(FLAGS_eta)) o.eta = float(*eta);
-    o.figure_png = absl::GetFlag(FLAGS_figure);
-    o.hole_figure_png = absl::GetFlag(FLAGS_hole_figure);
-    o.hole_panels = absl::GetFlag(FLAGS_hole_panels);
-    std::shared_ptr<const mdf::Model> model;
-    if (!absl::GetFlag(FLAGS_model_file).empty()) {
-      auto loaded = LoadServedModel(**client);
-      if (!loaded.ok()) {
-        spdlog::error("{}", loaded.status().ToString());
-        return 1;
-      }
-      model = *std::move(loaded);
-      const auto full = model->config().ModalityIndex("pcd_full");
-      if (!full.ok()) {
-        spdlog::error("{}", full.status().ToString());
-        return 1;
-      }
-      o.autoencode =
-          [model, m = *full, steps = o.steps](
-              const mdf::pointcloud::PointMatrix& cloud,
-              uint64_t seed) -> absl::StatusOr<mdf::pointcloud::PointMatrix> {
-        const int n = static_cast<int>(cloud.rows());
-        // PointMatrix is row-major [n, 3]: the encoder's xyz layout.
-        absl::StatusOr<std::vector<float>> latent = model->EncodeCloud(
-            m, std::span<const float>(cloud.data(), size_t(n) * 3), n);
-        if (!latent.ok()) return latent.status();
-        absl::StatusOr<std::vector<float>> xyz = model->DecodeCloud(
-            m, *latent, n, steps > 0 ? steps : 10, 0.0f, seed);
-        if (!xyz.ok()) return xyz.status();
-        mdf::pointcloud::PointMatrix out(n, 3);
-        std::copy(xyz->begin(), xyz->end(), out.data());
-        return out;
-      };
-    }
-    std::optional<mdf::sim::StateBaselines> baselines;
-    if (const std::string train = absl::GetFlag(FLAGS_train_data);
-        !train.empty()) {
-      auto demos = ReadAll(train);
-      if (!demos.ok()) {
-        spdlog::error("{}: {}", train, demos.status().ToString());
-        return 1;
-      }
-      auto built = mdf::sim::StateBaselines::Build(
-          *demos, absl::GetFlag(FLAGS_train_stride), o.seed);
-      if (!built.ok()) {
-        spdlog::error("{}", built.status().ToString());
-        return 1;
-      }
-      baselines = *std::move(built);
-      o.baselines = &*baselines;
-      spdlog::info("state baselines: {} training frames",
-                   baselines->num_frames());
-    }
-    report = mdf::sim::RunStateEval(**client, episodes, o);
-    if (report.ok()) {
-      const auto& r = *report;
-      std::printf(
-          "Chamfer to ground truth over %d windows: estimate %.2f mm "
-          "(median %.2f), partial-cloud baseline %.2f mm (median %.2f); "
-          "estimate better in %.0f %%\n",
-          o.windows, 1e3 * r["estimate_chamfer_m"]["mean"].get<double>(),
-          1e3 * r["estimate_chamfer_m"]["median"].get<double>(),
-          1e3 * r["partial_baseline_chamfer_m"]["mean"].get<double>(),
-          1e3 * r["partial_baseline_chamfer_m"]["median"].get<double>(),
-          100 * r["estimate_better_fraction"].get<double>());
-      for (const auto& [name, m] : r["methods"].items()) {
-        std::printf(
-            "  %-18s Chamfer %6.2f mm (median %6.2f)  F@%.0fmm %.3f  "
-            "estimate closer in %3.0f %%\n",
-            name.c_str(), 1e3 * m["chamfer_m"]["mean"].get<double>(),
-            1e3 * m["chamfer_m"]["median"].get<double>(), 1e3 * o.fscore_tau,
-            m["fscore"]["mean"].get<double>(),
-            100 * m["estimate_better_fraction"].get<double>());
-      }
-    }
+    report = RunState(**client, episodes);
   }
   if (!report.ok()) {
     spdlog::error("{}", report.status().ToString());
