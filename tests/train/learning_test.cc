@@ -293,14 +293,15 @@ TEST_F(LearningTest, PolicyBeatsCopyLastAndMeanAction) {
     e.change = e.repeat;
     per_window.push_back(e);
   }
-  auto mae = [](const std::vector<Errors>& v, double Errors::* f) {
+  auto mae = [](const std::vector<Errors>& v, double Errors::*f) {
     double sum = 0;
     for (const Errors& e : v) sum += e.*f;
     return sum / v.size();
   };
   std::vector<Errors> changing = per_window;
-  std::sort(changing.begin(), changing.end(),
-            [](const Errors& a, const Errors& b) { return a.change > b.change; });
+  std::sort(
+      changing.begin(), changing.end(),
+      [](const Errors& a, const Errors& b) { return a.change > b.change; });
   changing.resize(changing.size() / 2);
   for (const auto& [label, set] :
        {std::pair<const char*, const std::vector<Errors>*>{"all", &per_window},
