@@ -28,10 +28,10 @@ data="${MDF_DATA_DIR:-$root/data}"
 port="${MDF_EVAL_PORT:-50075}"
 model=peg_insert:8
 out="$root/results/anomaly_sweep_v8"
-per_point=10
-nominal=40
-calibration=20
-state_windows=60
+per_point=30
+nominal=60
+calibration=30
+state_windows=100
 shards=4
 while (($#)); do
   case "$1" in
@@ -75,18 +75,27 @@ for i in "${!kinds[@]}"; do
   g=$((i % shards))
   groups[g]="${groups[g]:+${groups[g]},}${kinds[i]}"
 done
-pids=()
-for g in "${groups[@]}"; do
+sweep() {  # sweep KINDS REPORT_STEM [flags...]: one shard in the background
+  local kinds="$1" stem="$2"
+  shift 2
   nice -n 15 "$build/sim_client/mdf_offline_eval" sweep \
     --server="127.0.0.1:$port" --data="$heldout" \
     --calibration_data="$data/heldout_demos_noisy.h5" \
-    --model_file="$model_file" --kinds="$g" \
+    --model_file="$model_file" --kinds="$kinds" \
     --windows_per_point="$per_point" --nominal_windows="$nominal" \
     --calibration_windows="$calibration" --seed=1 --timeout_s=600 \
-    --plot_dir="$out" --out="$out/sweep_${g//,/+}.json" --log_level=warn \
-    >"$out/sweep_${g//,/+}.txt" &
+    --plot_dir="$out" --out="$out/$stem.json" --log_level=warn "$@" \
+    >"$out/$stem.txt" &
   pids+=($!)
-done
+}
+pids=()
+for g in "${groups[@]}"; do sweep "$g" "sweep_${g//,/+}"; done
+for p in "${pids[@]}"; do wait "$p"; done
+# Uniform windows start in contact rarely (the last frames of a demo): the
+# wrench kinds again with every onset in contact.
+pids=()
+sweep wrench_step sweep_contact_wrench_step --wrench_phase=contact
+sweep wrench_drift sweep_contact_wrench_drift --wrench_phase=contact
 for p in "${pids[@]}"; do wait "$p"; done
 
 nice -n 15 "$build/sim_client/mdf_offline_eval" state \

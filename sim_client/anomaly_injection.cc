@@ -123,6 +123,11 @@ std::string AnomalyModality(AnomalyKind kind) { return Info(kind).modality; }
 std::string AnomalyUnit(AnomalyKind kind) { return Info(kind).unit; }
 int AnomalyDuration(AnomalyKind kind) { return Info(kind).duration; }
 
+bool FrameInContact(const EpisodeRecord& episode, int frame, double threshold) {
+  return InContact(episode.wrench.data() + static_cast<size_t>(frame) * 6,
+                   episode.wrench.data(), threshold);
+}
+
 absl::StatusOr<AnomalyKind> ParseAnomalyKind(const std::string& name) {
   for (const KindInfo& k : kKinds) {
     if (name == k.name) return k.kind;

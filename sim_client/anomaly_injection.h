@@ -87,6 +87,10 @@ struct Injection {
   double amount = 0.0;      // SI size: N, m, points or frames
 };
 
+// Whether episode frame `frame` is in contact: its force more than
+// `threshold` (N) from the reading at the episode's first frame.
+bool FrameInContact(const EpisodeRecord& episode, int frame, double threshold);
+
 // The longest event: onsets are drawn so it fits a window.
 int AnomalyDuration(AnomalyKind kind);
 

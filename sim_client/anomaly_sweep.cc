@@ -215,6 +215,17 @@ nlohmann::json SummarizeKind(
           {"time_mod_50", crossing}};
 }
 
+// The kind's name in the report: wrench kinds restricted to a phase carry
+// it ("wrench_step@contact").
+std::string ReportName(AnomalyKind kind, const AnomalySweepOptions& o) {
+  using Phase = AnomalySweepOptions::Phase;
+  std::string name = AnomalyKindName(kind);
+  if (AnomalyModality(kind) == "wrench" && o.wrench_phase != Phase::kAny) {
+    name += o.wrench_phase == Phase::kContact ? "@contact" : "@free";
+  }
+  return name;
+}
+
 // Every reported method's reduction of one window's raw maps.
 std::map<std::string, Reduced> ReduceAll(
     const RawMaps& maps, const std::vector<Method>& methods,
@@ -238,6 +249,23 @@ struct KindSweep {
   const std::map<std::string, std::vector<NominalStat>>& stats;
   const std::map<std::string, std::vector<double>>& nominal_scores;
   const std::vector<Method>& methods;
+
+  // A window position whose onset frame is in the requested phase (wrench
+  // kinds; any position otherwise).
+  absl::StatusOr<Position> DrawPhase(AnomalyKind kind,
+                                     std::mt19937_64& rng) const {
+    using Phase = AnomalySweepOptions::Phase;
+    const bool wrench = AnomalyModality(kind) == "wrench";
+    for (int tries = 0; tries < 100000; ++tries) {
+      const Position p = DrawPosition(eval, T, AnomalyDuration(kind), rng);
+      if (!wrench || o.wrench_phase == Phase::kAny) return p;
+      const bool contact = FrameInContact(*eval[p.episode], p.start + p.onset,
+                                          o.contact_force_n);
+      if (contact == (o.wrench_phase == Phase::kContact)) return p;
+    }
+    return absl::FailedPreconditionError(
+        "no window onset in the requested wrench phase");
+  }
 
   // `ki`: the kind's index in the requested list (seeds its windows).
   // Appends a record per window to `records`.
@@ -269,7 +297,7 @@ struct KindSweep {
     for (int w = 0; w < o.windows_per_point; ++w) {
       const uint64_t base = o.seed + 1000003ULL * (ki + 1) + 7919ULL * w;
       std::mt19937_64 pos_rng(base);
-      const Position p = DrawPosition(eval, T, AnomalyDuration(kind), pos_rng);
+      MDF_ASSIGN_OR_RETURN(const Position p, DrawPhase(kind, pos_rng));
       const EpisodeRecord& e = *eval[p.episode];
       for (size_t k = 0; k < magnitudes.size(); ++k) {
         MDF_ASSIGN_OR_RETURN(auto frames, DeployedWindow(e, p.start, T));
@@ -279,7 +307,7 @@ struct KindSweep {
                                            p.start, scales, frames, inj_rng));
         MDF_ASSIGN_OR_RETURN(RawMaps maps, scorer.Score(frames, base));
         Outcome out{ReduceAll(maps, methods, stats, M), inj.frames};
-        nlohmann::json rec = {{"kind", AnomalyKindName(kind)},
+        nlohmann::json rec = {{"kind", ReportName(kind, o)},
                               {"magnitude", magnitudes[k]},
                               {"seed", e.seed},
                               {"start", p.start},
@@ -424,7 +452,7 @@ absl::StatusOr<nlohmann::json> RunAnomalySweep(
   const std::vector<AnomalyKind> kinds =
       o.kinds.empty() ? AllAnomalyKinds() : o.kinds;
   for (size_t ki = 0; ki < kinds.size(); ++ki) {
-    const std::string name = AnomalyKindName(kinds[ki]);
+    const std::string name = ReportName(kinds[ki], o);
     MDF_ASSIGN_OR_RETURN(nlohmann::json summary,
                          sweep.Run(kinds[ki], ki, records));
     const double op = summary["operating_point"];

@@ -70,6 +70,12 @@ struct AnomalySweepOptions {
   int reconstruction_steps = 10;
   // Wrench kinds: contact = the force this far (N) from its first reading.
   double contact_force_n = 3.0;
+  // Wrench kinds: the phase of the onset frame. Uniform windows are mostly
+  // free motion (contact is the last few frames of a demo), so kContact
+  // draws windows until the onset is in contact; such kinds are reported as
+  // "<kind>@contact" ("@free" for kFree).
+  enum class Phase { kAny, kFree, kContact };
+  Phase wrench_phase = Phase::kAny;
 };
 
 // Runs the sweep. `evaluation` are held-out demos (windows and nominal

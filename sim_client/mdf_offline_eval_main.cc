@@ -81,6 +81,9 @@ ABSL_FLAG(int, calibration_windows, 48,
           "sweep: nominal windows of --calibration_data");
 ABSL_FLAG(std::string, kinds, "",
           "sweep: anomaly kinds (comma-separated; empty = all)");
+ABSL_FLAG(std::string, wrench_phase, "any",
+          "sweep: onset phase of the wrench kinds' windows: any, free or "
+          "contact (reported as <kind>@free / <kind>@contact)");
 ABSL_FLAG(std::string, plot_dir, "",
           "sweep: write <kind>.png (accuracy vs magnitude) here");
 ABSL_FLAG(double, timeout_s, 60.0, "per-call deadline (s)");
@@ -156,6 +159,16 @@ absl::StatusOr<nlohmann::json> RunSweep(
   if (!levels.ok()) return levels.status();
   o.levels = *std::move(levels);
   o.reconstruction = absl::GetFlag(FLAGS_reconstruction);
+  const std::string phase = absl::GetFlag(FLAGS_wrench_phase);
+  using Phase = mdf::sim::AnomalySweepOptions::Phase;
+  if (phase == "free") {
+    o.wrench_phase = Phase::kFree;
+  } else if (phase == "contact") {
+    o.wrench_phase = Phase::kContact;
+  } else if (phase != "any") {
+    return absl::InvalidArgumentError(
+        "--wrench_phase must be any, free or contact");
+  }
   for (absl::string_view k :
        absl::StrSplit(absl::GetFlag(FLAGS_kinds), ',', absl::SkipEmpty())) {
     absl::StatusOr<mdf::sim::AnomalyKind> kind =

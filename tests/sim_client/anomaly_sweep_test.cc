@@ -102,6 +102,16 @@ TEST(NominalScalesTest, SplitsWrenchStdByContact) {
   EXPECT_GT(s.proprio_std[0], 0.0);
 }
 
+TEST(NominalScalesTest, ContactIsTheForceMovedFromTheFirstReading) {
+  EpisodeRecord e = MakeEpisode(40, 8, 1);
+  EXPECT_FALSE(FrameInContact(e, 5, 3.0));
+  EXPECT_TRUE(FrameInContact(e, 20, 3.0));
+  // A constant offset (the tool's weight) is tared away.
+  for (int i = 0; i < e.length; ++i) e.wrench[i * 6 + 2] += 5.0f;
+  EXPECT_FALSE(FrameInContact(e, 5, 3.0));
+  EXPECT_EQ(ComputeNominalScales({e}, 3.0).free_frames, 10);
+}
+
 class InjectionTest : public ::testing::Test {
  protected:
   void SetUp() override {
