@@ -190,5 +190,35 @@ TEST_F(OfflineEvalServerTest, StateStudyComparesDecodedEstimateWithPartial) {
   std::filesystem::remove(o.figure_png);
 }
 
+TEST_F(OfflineEvalServerTest, StateStudyReportsEveryBaselineAndTheHole) {
+  StateEvalOptions o;
+  o.windows = 2;
+  o.steps = 2;
+  // An exact autoencoder: the bound is the truth itself.
+  o.autoencode = [](const pointcloud::PointMatrix& cloud,
+                    uint64_t) -> absl::StatusOr<pointcloud::PointMatrix> {
+    return cloud;
+  };
+  absl::StatusOr<StateBaselines> baselines =
+      StateBaselines::Build(episodes_, 3, 0);
+  ASSERT_TRUE(baselines.ok()) << baselines.status();
+  o.baselines = &*baselines;
+  o.hole_figure_png = (std::filesystem::temp_directory_path() /
+                       absl::StrCat("mdf_state_hole_", getpid(), ".png"))
+                          .string();
+  absl::StatusOr<nlohmann::json> r = RunStateEval(*client_, episodes_, o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  for (const char* m : {"estimate", "partial", "autoencoder", "mean_cloud",
+                        "nearest_neighbour"}) {
+    ASSERT_TRUE((*r)["methods"].contains(m)) << m;
+    EXPECT_EQ((*r)["methods"][m]["chamfer_m"]["n"], 2u) << m;
+  }
+  EXPECT_EQ((*r)["methods"]["autoencoder"]["chamfer_m"]["mean"], 0.0);
+  EXPECT_EQ((*r)["methods"]["autoencoder"]["fscore"]["mean"], 1.0);
+  EXPECT_TRUE((*r)["hole"].contains("estimate_points_in_hole"));
+  EXPECT_TRUE(std::filesystem::exists(o.hole_figure_png));
+  std::filesystem::remove(o.hole_figure_png);
+}
+
 }  // namespace
 }  // namespace mdf::sim
