@@ -62,8 +62,6 @@ collect "$heldout" 8000 60
 collect "$data/heldout_demos_noisy.h5" 6000 50
 collect "$data/peg_demos_v2_noisy.h5" 0 500
 
-# Someone may be timing a real-time evaluation.
-while [[ -e /work/QUIET ]]; do sleep 30; done
 MDF_EVAL_SERVER_FLAGS="--engine_threads=$shards ${MDF_EVAL_SERVER_FLAGS:-}"
 serve "$model"
 
